@@ -1,0 +1,3 @@
+from ks_cli.cli import run
+
+run()

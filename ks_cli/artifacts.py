@@ -1,0 +1,431 @@
+"""Versioned HDF5 artifacts: the only module of ``ks`` that touches HDF5.
+
+Layout (see ``docs/artifacts.md``): every file carries the root attributes
+
+``ks_artifact``     the kind (``demos``, ``synergy_model``, ...)
+``schema_version``  integer, per kind (`SCHEMA_VERSIONS`)
+``ks_version``      the version of ``ks`` that wrote it
+``created_utc``     ISO-8601 time stamp
+``config``          JSON of the parameters used
+``inputs``          JSON list of ``{"path", "sha256"}`` of the inputs
+``seed``            the seed of every random step (JSON; ``null`` when nothing was random)
+
+The content is a *tree*: a nested ``dict`` whose values are
+
+* ``dict`` -- an HDF5 group;
+* a numpy array, a number, a string or a list of strings -- a dataset;
+* `Dataset` -- a dataset with ``units`` and other attributes;
+
+and whose special key ``"@attrs"`` holds the attributes of that group. Attribute values are
+numbers, strings, lists of numbers or strings, or anything JSON-able (stored as JSON text and
+decoded on read).
+
+`read_artifact` returns the same shape: numpy arrays (Python scalars for 0-d datasets,
+``str`` / ``list[str]`` for string datasets), ``"@attrs"`` per group, and ``"@units"`` /
+``"@dattrs"`` dictionaries mapping a dataset's name to its units / other attributes.
+
+Writes are atomic: the file is written to a temporary file in the same folder, flushed to
+disk, then renamed over the target, so an interrupted write never leaves a half-written
+artifact, and an existing artifact is only replaced with ``force=True``.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+import numpy as np
+
+from ks_cli import __version__
+from ks_cli.errors import KsError
+
+SCHEMA_VERSIONS: dict[str, int] = {
+    "demos": 1,
+    "synergy_model": 1,
+    "classifier": 1,
+    "scene": 1,
+    "cloud_dataset": 1,
+    "kernel_evaluation": 1,
+    "task_run": 1,
+    "motor_model": 1,
+}
+
+ROOT_ATTRS = ("ks_artifact", "schema_version", "ks_version", "created_utc", "config", "inputs", "seed")
+_JSON_LIST_ATTR = "_json_attrs"
+
+
+@dataclass
+class Dataset:
+    """A dataset with its units (e.g. ``"rad"``, ``"s"``, ``"m"``, ``"N"``) and extra attributes."""
+
+    data: Any
+    units: str | None = None
+    attrs: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class Artifact:
+    """An artifact read back from disk."""
+
+    path: Path
+    kind: str
+    schema_version: int
+    attrs: dict[str, Any]
+    tree: dict[str, Any]
+
+    @property
+    def config(self) -> dict[str, Any]:
+        return self.attrs.get("config") or {}
+
+    @property
+    def seed(self) -> Any:
+        return self.attrs.get("seed")
+
+    def __getitem__(self, key: str) -> Any:
+        node: Any = self.tree
+        for part in key.strip("/").split("/"):
+            if not isinstance(node, dict) or part not in node:
+                raise KsError(f"artifact has no entry '{key}' (file damaged or written by another tool)", self.path)
+            node = node[part]
+        return node
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def file_sha256(path: str | Path, chunk: int = 1 << 20) -> str:
+    """SHA-256 of a file's bytes (hex)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        while True:
+            block = fh.read(chunk)
+            if not block:
+                break
+            h.update(block)
+    return h.hexdigest()
+
+
+def input_record(path: str | Path) -> dict[str, str]:
+    """``{"path": ..., "sha256": ...}`` of an input file (folders get a digest of their files)."""
+    p = Path(path)
+    if p.is_dir():
+        h = hashlib.sha256()
+        for f in sorted(q for q in p.rglob("*") if q.is_file()):
+            h.update(str(f.relative_to(p)).encode())
+            h.update(file_sha256(f).encode())
+        return {"path": str(p), "sha256": h.hexdigest()}
+    return {"path": str(p), "sha256": file_sha256(p)}
+
+
+def check_output(path: str | Path, force: bool) -> Path:
+    """Refuse early (before any work) to replace an existing artifact without ``force``."""
+    p = Path(path)
+    if p.exists() and not force:
+        raise KsError("output exists; pass --force to replace it", p)
+    if p.exists() and p.is_dir():
+        raise KsError("output is a folder, not a file", p)
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.exists():
+        raise KsError("output folder does not exist", parent)
+    return p
+
+
+def _h5py():
+    import h5py
+
+    return h5py
+
+
+def _is_json_attr(value: Any) -> bool:
+    if value is None or isinstance(value, dict):
+        return True
+    if isinstance(value, (list, tuple)):
+        if len(value) == 0:
+            return True
+        if all(isinstance(v, str) for v in value):
+            return False
+        if all(isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) for v in value):
+            return False
+        return True
+    return False
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, (np.floating,)):
+        return float(obj)
+    if isinstance(obj, (np.bool_,)):
+        return bool(obj)
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"not JSON-serialisable: {type(obj).__name__}")
+
+
+def _write_attrs(h5obj: Any, attrs: Mapping[str, Any]) -> None:
+    h5py = _h5py()
+    json_keys = []
+    for key, value in attrs.items():
+        if _is_json_attr(value):
+            h5obj.attrs[key] = json.dumps(value, default=_json_default)
+            json_keys.append(key)
+        elif isinstance(value, (list, tuple)) and value and isinstance(value[0], str):
+            h5obj.attrs.create(key, list(value), dtype=h5py.string_dtype())
+        elif isinstance(value, bool):
+            h5obj.attrs[key] = np.bool_(value)
+        else:
+            h5obj.attrs[key] = value
+    if json_keys:
+        h5obj.attrs.create(_JSON_LIST_ATTR, json_keys, dtype=h5py.string_dtype())
+
+
+def _read_attrs(h5obj: Any) -> dict[str, Any]:
+    raw = dict(h5obj.attrs)
+    json_keys = set()
+    if _JSON_LIST_ATTR in raw:
+        json_keys = {_decode_str(k) for k in np.atleast_1d(raw.pop(_JSON_LIST_ATTR))}
+    out: dict[str, Any] = {}
+    for key, value in raw.items():
+        if key in json_keys:
+            out[key] = json.loads(_decode_str(value))
+        else:
+            out[key] = _to_python(value)
+    return out
+
+
+def _decode_str(v: Any) -> str:
+    return v.decode() if isinstance(v, bytes) else str(v)
+
+
+def _to_python(value: Any) -> Any:
+    if isinstance(value, bytes):
+        return value.decode()
+    if isinstance(value, np.ndarray):
+        if value.dtype.kind in ("O", "S", "U"):
+            return [_decode_str(v) for v in value.ravel()]
+        return value
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def _write_tree(group: Any, tree: Mapping[str, Any]) -> None:
+    h5py = _h5py()
+    for key, value in tree.items():
+        if key == "@attrs":
+            _write_attrs(group, value)
+            continue
+        if key.startswith("@"):
+            raise ValueError(f"reserved key {key!r} in artifact tree")
+        if isinstance(value, Mapping):
+            _write_tree(group.create_group(key), value)
+            continue
+        units, dattrs = None, {}
+        if isinstance(value, Dataset):
+            units, dattrs, value = value.units, dict(value.attrs), value.data
+        if isinstance(value, str):
+            dset = group.create_dataset(key, data=value, dtype=h5py.string_dtype())
+        elif isinstance(value, (list, tuple)) and (len(value) > 0 and all(isinstance(v, str) for v in value)):
+            dset = group.create_dataset(key, data=list(value), dtype=h5py.string_dtype())
+        else:
+            arr = np.asarray(value)
+            if arr.dtype.kind in ("U", "O"):
+                dset = group.create_dataset(key, data=arr.astype(object), dtype=h5py.string_dtype())
+            elif arr.ndim >= 1 and arr.size >= 4096:
+                dset = group.create_dataset(key, data=arr, compression="gzip", compression_opts=4, shuffle=True)
+            else:
+                dset = group.create_dataset(key, data=arr)
+        if units is not None:
+            dset.attrs["units"] = units
+        if dattrs:
+            _write_attrs(dset, dattrs)
+
+
+def _read_tree(group: Any) -> dict[str, Any]:
+    h5py = _h5py()
+    out: dict[str, Any] = {}
+    attrs = _read_attrs(group)
+    if attrs:
+        out["@attrs"] = attrs
+    units: dict[str, str] = {}
+    dattrs: dict[str, dict[str, Any]] = {}
+    for key, item in group.items():
+        if isinstance(item, h5py.Group):
+            out[key] = _read_tree(item)
+            continue
+        if item.dtype.kind in ("O", "S"):
+            data = item.asstr()[()]
+            if isinstance(data, np.ndarray):
+                data = [str(v) for v in data.ravel()]
+            out[key] = data
+        else:
+            data = item[()]
+            out[key] = data.item() if isinstance(data, np.ndarray) and data.ndim == 0 else (
+                data.item() if isinstance(data, np.generic) else data)
+        a = _read_attrs(item)
+        if "units" in a:
+            units[key] = str(a.pop("units"))
+        if a:
+            dattrs[key] = a
+    if units:
+        out["@units"] = units
+    if dattrs:
+        out["@dattrs"] = dattrs
+    return out
+
+
+# ----------------------------------------------------------------------------- write / read
+
+
+def write_artifact(
+    path: str | Path,
+    kind: str,
+    tree: Mapping[str, Any],
+    *,
+    config: Mapping[str, Any] | None = None,
+    inputs: Iterable[Mapping[str, str] | str | Path] = (),
+    seed: Any = None,
+    force: bool = False,
+) -> Path:
+    """Write an artifact atomically (temporary file in the same folder, fsync, rename).
+
+    Parameters
+    ----------
+    path : the artifact's path.
+    kind : one of `SCHEMA_VERSIONS`.
+    tree : the content (see the module docstring).
+    config : the parameters used (stored as JSON).
+    inputs : input files, as paths or ``input_record`` dicts (their sha256 is recorded).
+    seed : the seed of the stage's random steps (recorded as JSON).
+    force : replace an existing file.
+
+    Returns
+    -------
+    The path written.
+    """
+    if kind not in SCHEMA_VERSIONS:
+        raise ValueError(f"unknown artifact kind {kind!r}")
+    p = check_output(path, force)
+    records = [dict(r) if isinstance(r, Mapping) else input_record(r) for r in inputs]
+    root_attrs = {
+        "ks_artifact": kind,
+        "schema_version": SCHEMA_VERSIONS[kind],
+        "ks_version": __version__,
+        "created_utc": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+        "config": dict(config or {}),
+        "inputs": records,
+        "seed": seed,
+    }
+    h5py = _h5py()
+    parent = p.parent if str(p.parent) else Path(".")
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=parent)
+    os.close(fd)
+    tmp = Path(tmp_name)
+    try:
+        with h5py.File(tmp, "w") as fh:
+            _write_attrs(fh, root_attrs)
+            # root attributes are plain (readable by any HDF5 tool); only config/inputs/seed are JSON
+            _write_tree(fh, tree)
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, p)
+        try:
+            dfd = os.open(parent, os.O_RDONLY)
+            try:
+                os.fsync(dfd)
+            finally:
+                os.close(dfd)
+        except OSError:
+            pass
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return p
+
+
+def _open_checked(path: Path):
+    h5py = _h5py()
+    if not path.exists():
+        raise KsError("no such file", path)
+    if path.is_dir():
+        raise KsError("is a folder, not an artifact file", path)
+    try:
+        return h5py.File(path, "r")
+    except OSError:
+        raise KsError("not a readable HDF5 file (truncated, damaged or another format)", path) from None
+
+
+def read_header(path: str | Path) -> dict[str, Any]:
+    """Root attributes of any ``ks`` artifact (kind not checked)."""
+    p = Path(path)
+    with _open_checked(p) as fh:
+        attrs = _read_attrs(fh)
+    if "ks_artifact" not in attrs:
+        raise KsError("HDF5 file is not a ks artifact (no 'ks_artifact' attribute)", p)
+    return attrs
+
+
+def read_artifact(path: str | Path, kind: str | Iterable[str] | None = None) -> Artifact:
+    """Read a whole artifact, checking its kind and schema version.
+
+    Raises `KsError` naming the file when it is missing, not HDF5, not a ``ks`` artifact, of
+    another kind, or of a newer schema version than this ``ks`` reads.
+    """
+    p = Path(path)
+    with _open_checked(p) as fh:
+        try:
+            attrs = _read_attrs(fh)
+            if "ks_artifact" not in attrs:
+                raise KsError("HDF5 file is not a ks artifact (no 'ks_artifact' attribute)", p)
+            found = str(attrs["ks_artifact"])
+            wanted = [kind] if isinstance(kind, str) else (list(kind) if kind is not None else None)
+            if wanted is not None and found not in wanted:
+                raise KsError(f"is a '{found}' artifact, expected {' or '.join(repr(w) for w in wanted)}", p)
+            version = int(attrs.get("schema_version", -1))
+            supported = SCHEMA_VERSIONS.get(found)
+            if supported is None:
+                raise KsError(f"unknown artifact kind '{found}'", p)
+            if version > supported:
+                raise KsError(
+                    f"'{found}' schema version {version} is newer than this ks reads ({supported}); upgrade ks", p)
+            if version < 1:
+                raise KsError(f"invalid schema version {version}", p)
+            tree = _read_tree(fh)
+        except KsError:
+            raise
+        except (OSError, KeyError, ValueError) as exc:
+            raise KsError(f"damaged artifact ({exc})", p) from None
+    tree.pop("@attrs", None)
+    return Artifact(path=p, kind=found, schema_version=version, attrs=attrs, tree=tree)
+
+
+def describe_artifact(path: str | Path) -> dict[str, Any]:
+    """A JSON-able description of an artifact: root attributes and the tree of groups/datasets."""
+    h5py = _h5py()
+    p = Path(path)
+    header = read_header(p)
+
+    def walk(group: Any) -> list[dict[str, Any]]:
+        rows = []
+        for key, item in group.items():
+            a = _read_attrs(item)
+            if isinstance(item, h5py.Group):
+                rows.append({"name": key, "type": "group", "attrs": a, "children": walk(item)})
+            else:
+                units = a.pop("units", None)
+                rows.append({"name": key, "type": "dataset", "shape": list(item.shape),
+                             "dtype": "string" if item.dtype.kind in ("O", "S") else str(item.dtype),
+                             "units": units, "attrs": a})
+        return rows
+
+    with _open_checked(p) as fh:
+        children = walk(fh)
+    return {"path": str(p), "attrs": json.loads(json.dumps(header, default=_json_default)), "children": children}

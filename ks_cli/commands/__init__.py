@@ -1,0 +1,1 @@
+"""The ``ks`` subcommands, one module per pipeline stage."""

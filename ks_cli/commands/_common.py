@@ -1,0 +1,46 @@
+"""Option bundles and printing helpers shared by every command (defined once)."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Any, Optional
+
+import typer
+from rich.console import Console
+
+# Human-readable output (tables, progress) goes to stderr so that --json keeps stdout clean.
+console = Console(stderr=True)
+
+
+def out_option(default: str, help_text: str = "Output artifact (HDF5).") -> Any:
+    return typer.Option(Path(default), "--out", "-o", help=help_text, dir_okay=False)
+
+
+def force_option() -> Any:
+    return typer.Option(False, "--force", help="Replace the output artifact if it exists.")
+
+
+def seed_option(default: int = 0) -> Any:
+    return typer.Option(default, "--seed", help="Seed of every random step (recorded in the artifact).")
+
+
+def json_option() -> Any:
+    return typer.Option(False, "--json", help="Print one JSON object on stdout (nothing else on stdout).")
+
+
+def optional_path_option(flag: str, help_text: str) -> Any:
+    return typer.Option(None, flag, help=help_text)
+
+
+def print_json(obj: Any) -> None:
+    """Print one JSON object on stdout."""
+    from ks_cli.artifacts import _json_default
+
+    sys.stdout.write(json.dumps(obj, default=_json_default, indent=2) + "\n")
+    sys.stdout.flush()
+
+
+__all__ = ["console", "out_option", "force_option", "seed_option", "json_option", "print_json",
+           "optional_path_option", "Optional"]

@@ -1,0 +1,102 @@
+"""Configuration files (TOML, stdlib ``tomllib``) turned into frozen dataclasses.
+
+The hand description ``pipelines/hand.toml`` is the single source of the hand's joint list,
+limits, nominal posture theta_0 and link sizes for every stage.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ks_cli.errors import KsError
+
+PIPELINES_DIR = Path(__file__).resolve().parent.parent / "pipelines"
+DEFAULT_HAND = PIPELINES_DIR / "hand.toml"
+
+
+def load_toml(path: str | Path) -> dict[str, Any]:
+    """Read a TOML file; a missing or malformed file is a `KsError` naming it."""
+    path = Path(path)
+    if not path.is_file():
+        raise KsError("no such config file", path)
+    try:
+        with path.open("rb") as fh:
+            return tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise KsError(f"not valid TOML ({exc})", path) from None
+
+
+@dataclass(frozen=True)
+class HandConfig:
+    """The hand: joint names, limits (rad), nominal posture theta_0 (rad) and link sizes (m).
+
+    ``raw`` keeps every table of the TOML file (palm, fingers, thumb, actuation, tactile) for the
+    simulated hand.
+    """
+
+    name: str
+    joints: tuple[str, ...]
+    lower: np.ndarray
+    upper: np.ndarray
+    nominal: np.ndarray
+    coupling: float
+    source: str
+    raw: dict[str, Any] = field(repr=False, compare=False)
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.joints)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able summary stored in artifacts' ``config``."""
+        return {
+            "name": self.name,
+            "joints": list(self.joints),
+            "lower": self.lower.tolist(),
+            "upper": self.upper.tolist(),
+            "nominal": self.nominal.tolist(),
+            "coupling": self.coupling,
+            "source": self.source,
+        }
+
+
+def load_hand(path: str | Path | None = None) -> HandConfig:
+    """Load and validate a hand description (default ``pipelines/hand.toml``)."""
+    path = Path(path) if path is not None else DEFAULT_HAND
+    raw = load_toml(path)
+    try:
+        joints = tuple(str(j) for j in raw["joints"])
+        lower = np.asarray(raw["lower"], dtype=float)
+        upper = np.asarray(raw["upper"], dtype=float)
+        nominal = np.asarray(raw["nominal"], dtype=float)
+    except KeyError as exc:
+        raise KsError(f"hand config lacks the key {exc.args[0]!r}", path) from None
+    except (TypeError, ValueError) as exc:
+        raise KsError(f"hand config has a non-numeric value ({exc})", path) from None
+    n = len(joints)
+    if n == 0 or len(set(joints)) != n:
+        raise KsError("hand config needs a non-empty list of distinct joint names", path)
+    for key, arr in (("lower", lower), ("upper", upper), ("nominal", nominal)):
+        if arr.shape != (n,):
+            raise KsError(f"hand config '{key}' has {arr.size} values for {n} joints", path)
+        if not np.all(np.isfinite(arr)):
+            raise KsError(f"hand config '{key}' has a non-finite value", path)
+    if np.any(lower >= upper):
+        raise KsError("hand config has a joint whose lower limit is not below its upper limit", path)
+    if np.any(nominal < lower) or np.any(nominal > upper):
+        raise KsError("hand config nominal posture lies outside the joint limits", path)
+    return HandConfig(
+        name=str(raw.get("name", path.stem)),
+        joints=joints,
+        lower=lower,
+        upper=upper,
+        nominal=nominal,
+        coupling=float(raw.get("coupling", 1.0)),
+        source=str(path),
+        raw=raw,
+    )

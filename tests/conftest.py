@@ -1,0 +1,41 @@
+"""Shared fixtures: the ``shared/`` folder of real data recorded by others (skip when absent)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = Path(os.environ.get("KS_SHARED_DIR", REPO.parent / "shared"))
+
+
+@pytest.fixture(scope="session")
+def repo_dir() -> Path:
+    return REPO
+
+
+@pytest.fixture(scope="session")
+def shared_dir() -> Path:
+    if not SHARED.is_dir():
+        pytest.skip(f"shared data folder {SHARED} is absent")
+    return SHARED
+
+
+@pytest.fixture(scope="session")
+def real_demos_dir(shared_dir: Path) -> Path:
+    p = shared_dir / "real_demos"
+    if not p.is_dir():
+        pytest.skip(f"{p} is absent")
+    return p
+
+
+@pytest.fixture(scope="session")
+def real_clouds_dir(shared_dir: Path) -> Path:
+    p = shared_dir / "real_clouds"
+    if not p.is_dir():
+        pytest.skip(f"{p} is absent")
+    return p
