@@ -1,0 +1,1 @@
+"""ks_cli.learning"""
