@@ -184,6 +184,8 @@ def _write_attrs(h5obj: Any, attrs: Mapping[str, Any]) -> None:
         else:
             h5obj.attrs[key] = value
     if json_keys:
+        if _JSON_LIST_ATTR in h5obj.attrs:
+            json_keys = sorted(set(json_keys) | {_decode_str(k) for k in np.atleast_1d(h5obj.attrs[_JSON_LIST_ATTR])})
         h5obj.attrs.create(_JSON_LIST_ATTR, json_keys, dtype=h5py.string_dtype())
 
 
@@ -313,6 +315,9 @@ def write_artifact(
     """
     if kind not in SCHEMA_VERSIONS:
         raise ValueError(f"unknown artifact kind {kind!r}")
+    clash = set(tree.get("@attrs", {})) & set(ROOT_ATTRS)
+    if clash:
+        raise ValueError(f"root attributes {sorted(clash)} are reserved")
     p = check_output(path, force)
     records = [dict(r) if isinstance(r, Mapping) else input_record(r) for r in inputs]
     root_attrs = {
@@ -403,7 +408,9 @@ def read_artifact(path: str | Path, kind: str | Iterable[str] | None = None) -> 
             raise
         except (OSError, KeyError, ValueError) as exc:
             raise KsError(f"damaged artifact ({exc})", p) from None
-    tree.pop("@attrs", None)
+    own = {k: v for k, v in tree.pop("@attrs", {}).items() if k not in ROOT_ATTRS}
+    if own:
+        tree["@attrs"] = own
     return Artifact(path=p, kind=found, schema_version=version, attrs=attrs, tree=tree)
 
 

@@ -66,6 +66,10 @@ def _register_all() -> None:
 _register_all()
 
 
+def _is_click_exception(exc: BaseException) -> bool:
+    return any(cls.__name__ == "ClickException" for cls in type(exc).__mro__) and hasattr(exc, "show")
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``ks`` console script; maps errors to exit codes."""
     try:
@@ -84,12 +88,10 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
-    except Exception as exc:  # click usage errors and friends
-        import click
-
-        if isinstance(exc, click.exceptions.ClickException):
-            exc.show()
-            return int(exc.exit_code)
+    except Exception as exc:  # usage errors of the (vendored or plain) click parser
+        if _is_click_exception(exc):
+            exc.show()  # type: ignore[attr-defined]
+            return int(getattr(exc, "exit_code", 2))
         raise
     return 0
 
