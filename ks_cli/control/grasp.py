@@ -1,0 +1,241 @@
+"""Grasp force balance and tactile force regulation (paper Section II-D, Eq. 11).
+
+The contact forces of a grasp split into a part that balances the external wrench and an
+internal (squeezing) part that moves along the synergy directions (Eq. 11)::
+
+    f_c = pinv(G) w + xi E de
+
+* `grasp_matrix` builds G (6 x 3n) from the contact points (point contacts with friction).
+* `balancing_forces` is ``pinv(G) w`` for the wrench the hand must apply to the object
+  (its weight and inertia, `object_wrench`).
+* `friction_margin` applies the Coulomb cone. The paper prints
+  ``F_z / sqrt(F_x^2 + F_y^2) > mu``; the standard Coulomb condition, used here (see
+  ``NOTES.md``), is ``sqrt(F_t1^2 + F_t2^2) <= mu F_n`` with ``F_n`` along the contact normal.
+  The *friction margin* of a contact is ``1 - |F_t| / (mu F_n)``: 1 with no tangential load,
+  0 on the verge of slipping, negative outside the cone (slipping).
+* `GripRegulator` turns measured 3-axis fingertip forces into the amplitude of the internal
+  squeeze along the synergy closing direction ``de``: it tracks a grip force that keeps every
+  contact's margin above a target, never below the task's minimum grip force and never above
+  the object's force limit (times a safety factor).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+GRAVITY = np.array([0.0, 0.0, -9.81])
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """Cross-product matrix ``S(v)`` with ``S(v) x = v x x``; v shape (3,) -> (3, 3)."""
+    x, y, z = np.asarray(v, dtype=float)
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def grasp_matrix(contact_points: np.ndarray, object_point: np.ndarray) -> np.ndarray:
+    """Grasp matrix of point contacts with friction.
+
+    Parameters
+    ----------
+    contact_points : array, shape (n, 3)
+        Contact positions in the world (or any common) frame (m).
+    object_point : array, shape (3,)
+        The object's reference point (its centre of mass) in the same frame (m).
+
+    Returns
+    -------
+    G : array, shape (6, 3 n)
+        Maps stacked contact forces ``f (3 n,)`` (same frame) to the wrench on the object
+        ``[force; torque about object_point]``: ``w = G f``.
+    """
+    p = np.atleast_2d(np.asarray(contact_points, dtype=float))
+    o = np.asarray(object_point, dtype=float).reshape(3)
+    n = p.shape[0]
+    G = np.zeros((6, 3 * n))
+    for i in range(n):
+        G[:3, 3 * i:3 * i + 3] = np.eye(3)
+        G[3:, 3 * i:3 * i + 3] = skew(p[i] - o)
+    return G
+
+
+def object_wrench(mass: float, acceleration: np.ndarray | None = None,
+                  angular_acceleration: np.ndarray | None = None,
+                  inertia: np.ndarray | None = None, gravity: np.ndarray = GRAVITY) -> np.ndarray:
+    """Wrench ``w (6,)`` the hand must apply to hold an object of ``mass`` (kg).
+
+    ``w = [m (a - g); I alpha]`` (Newton-Euler about the centre of mass, gyroscopic term
+    neglected at grasp speeds); with no acceleration it is the weight compensation
+    ``[0, 0, m |g|, 0, 0, 0]``.
+    """
+    a = np.zeros(3) if acceleration is None else np.asarray(acceleration, dtype=float)
+    w = np.zeros(6)
+    w[:3] = mass * (a - np.asarray(gravity, dtype=float))
+    if angular_acceleration is not None and inertia is not None:
+        w[3:] = np.asarray(inertia, dtype=float) @ np.asarray(angular_acceleration, dtype=float)
+    return w
+
+
+def balancing_forces(G: np.ndarray, wrench: np.ndarray, rcond: float = 1e-6) -> np.ndarray:
+    """Minimum-norm contact forces ``pinv(G) w`` (first term of Eq. 11); shape (n, 3)."""
+    f = np.linalg.pinv(G, rcond=rcond) @ np.asarray(wrench, dtype=float)
+    return f.reshape(-1, 3)
+
+
+def internal_force_basis(G: np.ndarray, rcond: float = 1e-9) -> np.ndarray:
+    """Orthonormal basis of the null space of G (internal forces), shape (3 n, r)."""
+    u, s, vt = np.linalg.svd(G)
+    rank = int(np.sum(s > rcond * max(s.max(), 1.0)))
+    return vt[rank:].T
+
+
+def to_contact_frames(forces: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """Express forces (n, 3) in contact frames: ``[normal, |tangential|, 0]`` per contact.
+
+    The normal points *into* the object (the direction a fingertip pushes). Returns shape (n, 3)
+    with column 0 the normal component and column 1 the tangential magnitude.
+    """
+    f = np.atleast_2d(np.asarray(forces, dtype=float))
+    nrm = np.atleast_2d(np.asarray(normals, dtype=float))
+    nrm = nrm / np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
+    fn = np.sum(f * nrm, axis=1)
+    ft = np.linalg.norm(f - fn[:, None] * nrm, axis=1)
+    return np.stack([fn, ft, np.zeros_like(fn)], axis=1)
+
+
+def friction_margin(forces: np.ndarray, mu: float | np.ndarray, min_normal: float = 1e-3) -> np.ndarray:
+    """Coulomb friction margin of each contact.
+
+    Parameters
+    ----------
+    forces : array, shape (n, 3)
+        Contact forces in contact frames ``[F_n, F_t1, F_t2]`` (N), the layout of the 3-axis
+        fingertip sensors (normal first; a positive normal presses on the object).
+    mu : float or array (n,)
+        Coulomb friction coefficient(s), > 0.
+    min_normal : float
+        Contacts with ``F_n`` below this (N) are not in contact: margin ``nan``.
+
+    Returns
+    -------
+    margin : array, shape (n,)
+        ``1 - sqrt(F_t1^2 + F_t2^2) / (mu F_n)``: inside the cone iff ``margin >= 0``.
+    """
+    f = np.atleast_2d(np.asarray(forces, dtype=float))
+    fn = f[:, 0]
+    ft = np.hypot(f[:, 1], f[:, 2])
+    mu = np.broadcast_to(np.asarray(mu, dtype=float), fn.shape)
+    out = np.full(fn.shape, np.nan)
+    touching = fn > min_normal
+    out[touching] = 1.0 - ft[touching] / (mu[touching] * fn[touching])
+    return out
+
+
+def inside_friction_cone(forces: np.ndarray, mu: float | np.ndarray) -> np.ndarray:
+    """Boolean per contact: ``sqrt(F_t1^2 + F_t2^2) <= mu F_n`` (Coulomb) and ``F_n > 0``."""
+    f = np.atleast_2d(np.asarray(forces, dtype=float))
+    return (f[:, 0] > 0) & (np.hypot(f[:, 1], f[:, 2]) <= np.asarray(mu) * f[:, 0])
+
+
+def required_normal_force(tangential: np.ndarray, mu: float, margin_target: float) -> np.ndarray:
+    """Normal force that puts a contact with tangential load ``|F_t|`` at ``margin_target``.
+
+    ``F_n = |F_t| / (mu (1 - margin_target))``; shape follows ``tangential``.
+    """
+    return np.asarray(tangential, dtype=float) / (mu * (1.0 - margin_target))
+
+
+def squeeze_for_wrench(G: np.ndarray, wrench: np.ndarray, normals: np.ndarray, mu: float,
+                       margin_target: float) -> float:
+    """Smallest common normal force per contact that holds ``wrench`` inside the friction cones.
+
+    The balancing forces ``pinv(G) w`` are split into normal and tangential parts at each
+    contact; the internal squeeze adds normal force until every contact reaches
+    ``margin_target`` (a grasp whose squeeze is shared equally along the synergy direction).
+    """
+    fb = balancing_forces(G, wrench)
+    cf = to_contact_frames(fb, normals)
+    need = required_normal_force(cf[:, 1], mu, margin_target) - cf[:, 0]
+    return float(max(np.max(need), 0.0))
+
+
+@dataclass
+class RegulatorConfig:
+    """Parameters of the tactile grip regulator (forces in N, gains per second)."""
+
+    force_min: float            # grip floor (paper: ~2.4 N)
+    force_max: float            # regulation ceiling (paper: ~3.2 N egg, ~4.3 N bottle)
+    force_limit: float          # object's damage threshold per contact
+    safety: float = 0.8         # never command more than safety * force_limit
+    margin_target: float = 0.5  # keep each contact's friction margin above this
+    gain: float = 0.02          # squeeze amplitude change per N of force error per second
+    slip_boost: float = 1.5     # extra force target factor when a margin drops below 0
+    max_rate: float = 0.6       # max squeeze amplitude change per second
+
+
+@dataclass
+class GripRegulator:
+    """Squeeze along the synergy closing direction to keep the grip in its force window.
+
+    The regulated variable is the squeeze amplitude ``s`` (synergy units): the hand is
+    commanded ``e = e_g + s de`` where ``de`` is the unit closing direction of the grasp in
+    synergy space (`ks_cli.control.mapping.GraspMapping.squeeze_direction`), the ``xi E de``
+    term of Eq. 11. The force target at each step is
+
+    ``f* = clip(max(force_min, f_wrench, max_i |F_t,i| / (mu (1 - m*))), force_min, f_top)``
+
+    with ``f_top = min(force_max, safety * force_limit)``; ``s`` integrates the error between
+    ``f*`` and the weakest active contact's normal force (so that every finger holds), and backs
+    off quickly when the strongest contact approaches ``safety * force_limit``.
+    """
+
+    config: RegulatorConfig
+    mu: float
+    s: float = 0.0
+    target_: float = field(default=0.0, init=False)
+
+    def reset(self, s: float = 0.0) -> None:
+        self.s = float(s)
+        self.target_ = 0.0
+
+    def force_target(self, forces: np.ndarray, f_wrench: float = 0.0) -> float:
+        """The grip force target f* (N) for contact forces (n, 3) ``[F_n, F_t1, F_t2]``."""
+        c = self.config
+        f = np.atleast_2d(forces)
+        ft = np.hypot(f[:, 1], f[:, 2])
+        need = float(np.max(required_normal_force(ft, self.mu, c.margin_target))) if len(f) else 0.0
+        target = max(c.force_min, f_wrench, need)
+        margins = friction_margin(f, self.mu)
+        if np.any(np.nan_to_num(margins, nan=1.0) < 0.0):
+            target *= c.slip_boost
+        top = min(c.force_max, c.safety * c.force_limit)
+        return float(np.clip(target, c.force_min, max(top, c.force_min)))
+
+    def update(self, forces: np.ndarray, dt: float, f_wrench: float = 0.0) -> float:
+        """One regulation step; returns the new squeeze amplitude ``s``.
+
+        Parameters
+        ----------
+        forces : array, shape (n, 3)
+            Measured forces of the grasping fingertips ``[F_n, F_t1, F_t2]`` (N).
+        dt : float
+            Control period (s).
+        f_wrench : float
+            Normal force per contact that the current wrench needs (`squeeze_for_wrench`).
+        """
+        c = self.config
+        f = np.atleast_2d(forces)
+        self.target_ = self.force_target(f, f_wrench)
+        fn = f[:, 0]
+        weakest = float(np.min(fn)) if len(fn) else 0.0
+        strongest = float(np.max(fn)) if len(fn) else 0.0
+        err = self.target_ - weakest
+        ceiling = c.safety * c.force_limit
+        if strongest > ceiling:            # about to damage the object: back off hard
+            err = min(err, 4.0 * (ceiling - strongest))
+        elif strongest > c.force_max:      # one finger pressing too hard while another is light
+            err = min(err, c.force_max - strongest)
+        ds = np.clip(c.gain * err, -c.max_rate, c.max_rate) * dt
+        self.s = float(self.s + ds)
+        return self.s

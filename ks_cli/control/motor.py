@@ -1,0 +1,387 @@
+"""Motor model: fingertip contact force <-> actuator current (paper Section II-D).
+
+Physics (``f_c = J_h K_m I`` in the paper's shorthand)
+------------------------------------------------------
+Each hand actuator is a DC motor with torque constant ``K_m`` (N m/A) behind a gear of ratio
+``n``: joint torque ``tau = n K_m I``. In static equilibrium the torques balance the contact
+forces the pads exert, ``tau = sum_f J_f^T f_f`` with ``J_f`` (3, J) the pad-point Jacobian of
+finger ``f`` (`ks_cli.control.kinematics.fingertip_jacobian`, distal coupling included). So
+
+    I = (sum_f J_f^T f_f) / (n K_m)                 (`currents_from_forces`)
+    f_f = pinv(J_f^T) n K_m I   (minimal norm)       (`forces_from_currents`)
+
+The numbers (``motor_constant``, ``gear_ratio``, ``current_max``) come from ``hand.toml``
+``[actuation]``; the simulated actuators are torque-limited at ``n K_m I_max``.
+
+Learned map (the paper's neural network)
+----------------------------------------
+`generate_calibration` presses every finger of the simulated hand against obstacles (MuJoCo
+mocap boxes that touch only the pads) at random postures, orientations and commanded
+squeezes, and records the 3-axis tactile readings, the joint angles and the currents the
+actuators draw. `ForceToCurrentMLP` (scikit-learn ``MLPRegressor``, seeded) learns
+``[tactile readings (5 x 3), theta (J)] -> currents (J)``; its weights and scalers round-trip
+exactly through `ForceToCurrentMLP.to_params` / `from_params` (stored by
+``ks_cli.io.motor_model``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ks_cli.config import HandConfig
+from ks_cli.control.kinematics import FINGERS, fingertip_frames, fingertip_jacobian, hand_geometry
+from ks_cli.errors import KsError
+
+
+@dataclass(frozen=True)
+class MotorParams:
+    """Motor constant ``K_m`` (N m/A), gear ratio ``n`` and current limit (A) of every actuator."""
+
+    motor_constant: float
+    gear_ratio: float
+    current_max: float
+
+    @property
+    def torque_per_amp(self) -> float:
+        """Joint torque per ampere ``n K_m`` (N m/A)."""
+        return self.gear_ratio * self.motor_constant
+
+    @property
+    def torque_max(self) -> float:
+        """Torque limit ``n K_m I_max`` (N m)."""
+        return self.torque_per_amp * self.current_max
+
+    def to_dict(self) -> dict[str, float]:
+        return {"motor_constant": self.motor_constant, "gear_ratio": self.gear_ratio, "current_max": self.current_max}
+
+
+def motor_params(hand: HandConfig) -> MotorParams:
+    """`MotorParams` from ``hand.toml`` ``[actuation]`` (KsError naming the file when invalid)."""
+    act = hand.raw.get("actuation", {})
+    try:
+        p = MotorParams(float(act["motor_constant"]), float(act["gear_ratio"]), float(act["current_max"]))
+    except KeyError as exc:
+        raise KsError(f"hand config lacks [actuation] {exc.args[0]}", hand.source) from None
+    except (TypeError, ValueError):
+        raise KsError("hand config [actuation] has a non-numeric value", hand.source) from None
+    if not all(np.isfinite(v) and v > 0 for v in (p.motor_constant, p.gear_ratio, p.current_max)):
+        raise KsError("hand config [actuation] motor_constant, gear_ratio, current_max must be > 0", hand.source)
+    return p
+
+
+def torques_to_currents(tau: np.ndarray, params: MotorParams) -> np.ndarray:
+    """Currents (A) drawn for joint torques ``tau`` (N m): ``I = tau / (n K_m)``."""
+    return np.asarray(tau, dtype=float) / params.torque_per_amp
+
+
+def currents_to_torques(current: np.ndarray, params: MotorParams) -> np.ndarray:
+    """Joint torques (N m) of currents (A): ``tau = n K_m I``."""
+    return np.asarray(current, dtype=float) * params.torque_per_amp
+
+
+def finger_actuators(hand: HandConfig) -> list[np.ndarray]:
+    """Indices into ``hand.joints`` of the actuators moving each finger (thumb: rotation, flexion)."""
+    geom = hand_geometry(hand)
+    return [np.array(sorted({link.actuator for link in chain})) for chain in geom.chains]
+
+
+def readings_to_palm(hand: HandConfig, theta: np.ndarray, readings: np.ndarray) -> np.ndarray:
+    """Tactile readings ``[normal, t1, t2]`` (5, 3) in the pad frames -> forces (5, 3) in the palm
+    frame (the force each pad exerts; see `ks_cli.sim.tactile`)."""
+    R = fingertip_frames(hand, theta)[:, :3, :3]
+    local = np.asarray(readings, dtype=float)[:, [1, 2, 0]]
+    return np.einsum("fij,fj->fi", R, local)
+
+
+def currents_from_forces(hand: HandConfig, theta: np.ndarray, forces_palm: np.ndarray,
+                         params: MotorParams | None = None) -> np.ndarray:
+    """Static currents (J,) (A) that balance pad forces (5, 3) (palm frame, N) at posture theta."""
+    params = params or motor_params(hand)
+    J = fingertip_jacobian(hand, theta)
+    tau = np.einsum("fij,fi->j", J, np.asarray(forces_palm, dtype=float))
+    return torques_to_currents(tau, params)
+
+
+def forces_from_currents(hand: HandConfig, theta: np.ndarray, current: np.ndarray,
+                         params: MotorParams | None = None) -> np.ndarray:
+    """Minimal-norm pad forces (5, 3) (palm frame, N) produced by the currents (J,) (A).
+
+    Each finger's actuators ``a_f`` give ``tau[a_f] = J_f[:, a_f]^T f_f``; ``f_f`` is the
+    minimal-norm solution (``pinv``). This is the paper's ``f_c = J_h K_m I``.
+    """
+    params = params or motor_params(hand)
+    tau = currents_to_torques(current, params)
+    J = fingertip_jacobian(hand, theta)
+    out = np.zeros((5, 3))
+    for f, acts in enumerate(finger_actuators(hand)):
+        Jf = J[f][:, acts]  # (3, a)
+        out[f] = np.linalg.pinv(Jf.T) @ tau[acts]
+    return out
+
+
+# ------------------------------------------------------------------------------ calibration
+@dataclass
+class CalibrationData:
+    """Simulated calibration set.
+
+    readings : (n, 5, 3) tactile readings [normal, t1, t2] (N), with sensor noise.
+    theta : (n, J) joint angles (rad).  current : (n, J) actuator currents (A).
+    true_readings : (n, 5, 3) the same without noise.
+    """
+
+    readings: np.ndarray
+    theta: np.ndarray
+    current: np.ndarray
+    true_readings: np.ndarray
+
+    @property
+    def features(self) -> np.ndarray:
+        """MLP inputs (n, 15 + J)."""
+        return calibration_features(self.readings, self.theta)
+
+
+def calibration_features(readings: np.ndarray, theta: np.ndarray) -> np.ndarray:
+    """Stack readings (n, 5, 3) (or (5, 3)) and joint angles (n, J) (or (J,)) into (n, 15 + J)."""
+    r = np.asarray(readings, dtype=float)
+    t = np.asarray(theta, dtype=float)
+    if r.ndim == 2:
+        r, t = r[None], t[None]
+    if r.shape[1:] != (5, 3) or t.ndim != 2 or t.shape[0] != r.shape[0]:
+        raise ValueError(f"expected readings (n, 5, 3) and theta (n, J), got {r.shape} and {t.shape}")
+    return np.hstack([r.reshape(r.shape[0], 15), t])
+
+
+def generate_calibration(hand: HandConfig, *, n_samples: int = 300, seed: int = 0, settle_s: float = 0.3,
+                         timestep: float = 0.001, squeeze_max: float = 0.25, tilt_max: float = 0.35,
+                         noise_std_n: float | None = None) -> CalibrationData:
+    """Press the simulated hand's pads against obstacles and record force, posture and current.
+
+    For each sample a contact posture ``theta_c`` is drawn inside the joint limits; five mocap
+    boxes (touching only the pads) are put tangent to the pads at ``theta_c``, tilted by up to
+    ``tilt_max`` rad (so tangential forces appear); the hand starts 0.05 rad open and its
+    servos are commanded ``theta_c + U(0, squeeze_max)`` rad; after ``settle_s`` the true pad
+    forces (`ks_cli.sim.tactile.TactileArray.true_forces`), the joint angles and the currents
+    ``actuator_force / (n K_m)`` are recorded; sensor noise (``noise_std_n``, default the
+    ``[tactile]`` value) is added to the readings.
+    """
+    import mujoco
+
+    from ks_cli.sim.mjcf import MjcfFragment, assemble
+    from ks_cli.sim.robot import PAD_CONTYPE, RobotHandles, hand_fragment, robot_layout
+    from ks_cli.sim.tactile import TactileArray
+
+    if n_samples < 1:
+        raise KsError(f"n_samples must be >= 1, got {n_samples}")
+    params = motor_params(hand)
+    if noise_std_n is None:
+        noise_std_n = float(hand.raw.get("tactile", {}).get("noise_std", 0.02))
+    rng = np.random.default_rng(seed)
+    geom = hand_geometry(hand)
+    pad_half = geom.pad_half_size
+    half = np.array([pad_half[0] * 1.6, pad_half[1] * 1.6, 0.004])
+    obstacles = "\n".join(
+        f'    <body name="obstacle_{f}" mocap="true" pos="0 0 -1"><geom name="obstacle_{f}" type="box" '
+        f'size="{half[0]:.6g} {half[1]:.6g} {half[2]:.6g}" contype="0" conaffinity="{PAD_CONTYPE & ~2}" '
+        f'friction="0.8 0.005 0.0001" condim="4"/></body>'
+        for f in FINGERS
+    )
+    frag = hand_fragment(hand, base_pos=(0.0, 0.0, 0.0)) + MjcfFragment(worldbody=obstacles)
+    xml = assemble([frag], timestep=timestep, extra_option='<flag gravity="disable"/>')
+    model = mujoco.MjModel.from_xml_string(xml)
+    data = mujoco.MjData(model)
+    H = RobotHandles(model, robot_layout(hand, "", geom), arm=False)
+    tact = TactileArray(model, H.pad_geoms, noise_std_n=0.0)
+    mocap = np.array([model.body_mocapid[model.body(f"obstacle_{f}").id] for f in FINGERS])
+    lo = hand.lower + 0.1 * (hand.upper - hand.lower)
+    hi = hand.upper - 0.2 * (hand.upper - hand.lower)
+    n_steps = max(1, int(round(settle_s / timestep)))
+    J = hand.n_joints
+    readings = np.zeros((n_samples, 5, 3))
+    theta = np.zeros((n_samples, J))
+    current = np.zeros((n_samples, J))
+    for s in range(n_samples):
+        th_c = rng.uniform(lo, hi)
+        frames = fingertip_frames(hand, th_c, geom)
+        mujoco.mj_resetData(model, data)
+        _place_obstacles(frames, rng, data, mocap, half, tilt_max)
+        H.set_hand_theta(data, np.clip(th_c - 0.05, hand.lower, hand.upper))
+        data.ctrl[H.hand_act] = np.clip(th_c + rng.uniform(0.0, squeeze_max, J), hand.lower, hand.upper)
+        mujoco.mj_step(model, data, nstep=n_steps)
+        readings[s] = tact.true_forces(model, data)
+        theta[s] = H.hand_theta(data)
+        current[s] = torques_to_currents(H.hand_torques(data), params)
+    noisy = readings + rng.normal(0.0, noise_std_n, readings.shape) if noise_std_n > 0 else readings.copy()
+    return CalibrationData(readings=noisy, theta=theta, current=current, true_readings=readings)
+
+
+def _place_obstacles(frames: np.ndarray, rng: np.random.Generator, data: Any,
+                     mocap: np.ndarray, half: np.ndarray, tilt_max: float) -> None:
+    for f in range(5):
+        R = frames[f, :3, :3]
+        ax = rng.normal(size=2)
+        tilt = rng.uniform(0, tilt_max) * ax / (np.linalg.norm(ax) + 1e-12)
+        Rt = R @ _rot(np.array([tilt[0], tilt[1], 0.0]))
+        data.mocap_pos[mocap[f]] = frames[f, :3, 3] + Rt[:, 2] * (half[2] + 0.0005)
+        data.mocap_quat[mocap[f]] = _quat(Rt)
+
+
+def _rot(rv: np.ndarray) -> np.ndarray:
+    a = float(np.linalg.norm(rv))
+    if a < 1e-12:
+        return np.eye(3)
+    k = rv / a
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(a) * K + (1 - np.cos(a)) * (K @ K)
+
+
+def _quat(R: np.ndarray) -> np.ndarray:
+    from ks_cli.sim.robot import _mat_to_quat
+
+    return _mat_to_quat(R)
+
+
+# -------------------------------------------------------------------------------------- MLP
+class ForceToCurrentMLP:
+    """Tactile force (+ posture) -> motor currents, a seeded scikit-learn ``MLPRegressor``.
+
+    Parameters
+    ----------
+    hidden_layer_sizes : tuple of int
+    activation : ``"tanh"`` | ``"relu"`` | ``"logistic"``
+    alpha : L2 penalty.
+    max_iter : L-BFGS iterations.
+    seed : weight initialisation seed.
+
+    Attributes (after `fit`)
+    ------------------------
+    mlp_ : the fitted ``MLPRegressor``.
+    x_mean_, x_scale_ : (n_features,) input standardisation.
+    y_mean_, y_scale_ : (n_outputs,) output standardisation.
+    train_rmse_, val_rmse_ : (n_outputs,) RMS error (A) on the training / held-out samples.
+    val_r2_ : float, coefficient of determination on the held-out samples.
+    """
+
+    def __init__(self, hidden_layer_sizes: tuple[int, ...] = (32, 32), *, activation: str = "tanh",
+                 alpha: float = 1e-4, max_iter: int = 2000, seed: int = 0) -> None:
+        self.hidden_layer_sizes = tuple(int(h) for h in hidden_layer_sizes)
+        self.activation = activation
+        self.alpha = alpha
+        self.max_iter = max_iter
+        self.seed = seed
+
+    def _new_mlp(self) -> Any:
+        from sklearn.neural_network import MLPRegressor
+
+        return MLPRegressor(hidden_layer_sizes=self.hidden_layer_sizes, activation=self.activation, solver="lbfgs",
+                            alpha=self.alpha, max_iter=self.max_iter, random_state=self.seed)
+
+    def fit(self, X: np.ndarray, y: np.ndarray, *, validation_fraction: float = 0.2) -> ForceToCurrentMLP:
+        """Fit on features X (n, d) -> currents y (n, J); hold out a seeded fraction to report
+        ``val_rmse_`` / ``val_r2_``, then refit on everything.
+        """
+        import warnings
+
+        from sklearn.exceptions import ConvergenceWarning
+
+        X = np.asarray(X, dtype=float)
+        y = np.asarray(y, dtype=float)
+        if X.ndim != 2 or y.ndim != 2 or X.shape[0] != y.shape[0]:
+            raise ValueError(f"expected X (n, d) and y (n, J) with the same n, got {X.shape} and {y.shape}")
+        if X.shape[0] < 10:
+            raise ValueError(f"expected at least 10 calibration samples, got {X.shape[0]}")
+        rng = np.random.default_rng(self.seed)
+        idx = rng.permutation(X.shape[0])
+        n_val = int(round(validation_fraction * X.shape[0]))
+        val, tr = idx[:n_val], idx[n_val:]
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            if n_val > 0:
+                self._fit_all(X[tr], y[tr])
+                pv = self.predict(X[val])
+                self.val_rmse_ = np.sqrt(np.mean((pv - y[val]) ** 2, axis=0))
+                ss = np.sum((y[val] - y[val].mean(axis=0)) ** 2)
+                self.val_r2_ = float(1.0 - np.sum((pv - y[val]) ** 2) / ss) if ss > 0 else float("nan")
+            self._fit_all(X, y)
+        self.train_rmse_ = np.sqrt(np.mean((self.predict(X) - y) ** 2, axis=0))
+        if n_val == 0:
+            self.val_rmse_ = self.train_rmse_.copy()
+            self.val_r2_ = float("nan")
+        return self
+
+    def _fit_all(self, X: np.ndarray, y: np.ndarray) -> None:
+        self.x_mean_ = X.mean(axis=0)
+        self.x_scale_ = np.where(X.std(axis=0) > 1e-12, X.std(axis=0), 1.0)
+        self.y_mean_ = y.mean(axis=0)
+        self.y_scale_ = np.where(y.std(axis=0) > 1e-12, y.std(axis=0), 1.0)
+        self.mlp_ = self._new_mlp().fit((X - self.x_mean_) / self.x_scale_, (y - self.y_mean_) / self.y_scale_)
+
+    def predict(self, X: np.ndarray) -> np.ndarray:
+        """Currents (n, J) (A) for features X (n, d) (see `calibration_features`)."""
+        if not hasattr(self, "mlp_"):
+            raise RuntimeError("ForceToCurrentMLP is not fitted yet; call fit first")
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        if X.shape[1] != self.x_mean_.size:
+            raise ValueError(f"expected {self.x_mean_.size} features, got {X.shape[1]}")
+        out = self.mlp_.predict((X - self.x_mean_) / self.x_scale_)
+        return out.reshape(X.shape[0], -1) * self.y_scale_ + self.y_mean_
+
+    def to_params(self) -> dict[str, Any]:
+        """Everything needed to rebuild the fitted model: arrays and plain values."""
+        if not hasattr(self, "mlp_"):
+            raise RuntimeError("ForceToCurrentMLP is not fitted yet; call fit first")
+        p: dict[str, Any] = {
+            "hidden_layer_sizes": np.array(self.hidden_layer_sizes, dtype=int),
+            "activation": self.activation,
+            "alpha": float(self.alpha),
+            "max_iter": int(self.max_iter),
+            "seed": int(self.seed),
+            "x_mean": self.x_mean_, "x_scale": self.x_scale_, "y_mean": self.y_mean_, "y_scale": self.y_scale_,
+            "train_rmse": self.train_rmse_, "val_rmse": self.val_rmse_, "val_r2": float(self.val_r2_),
+            "n_layers": len(self.mlp_.coefs_),
+        }
+        for i, (W, b) in enumerate(zip(self.mlp_.coefs_, self.mlp_.intercepts_)):
+            p[f"coef_{i}"] = np.asarray(W)
+            p[f"intercept_{i}"] = np.asarray(b)
+        return p
+
+    @classmethod
+    def from_params(cls, p: dict[str, Any]) -> ForceToCurrentMLP:
+        """Rebuild a fitted model from `to_params` output (predictions are bit-identical)."""
+        try:
+            self = cls(tuple(np.atleast_1d(p["hidden_layer_sizes"]).astype(int)), activation=str(p["activation"]),
+                       alpha=float(p["alpha"]), max_iter=int(p["max_iter"]), seed=int(p["seed"]))
+            n_layers = int(p["n_layers"])
+            coefs = [np.asarray(p[f"coef_{i}"], dtype=float) for i in range(n_layers)]
+            inter = [np.asarray(p[f"intercept_{i}"], dtype=float) for i in range(n_layers)]
+            self.x_mean_ = np.asarray(p["x_mean"], dtype=float)
+            self.x_scale_ = np.asarray(p["x_scale"], dtype=float)
+            self.y_mean_ = np.asarray(p["y_mean"], dtype=float)
+            self.y_scale_ = np.asarray(p["y_scale"], dtype=float)
+            self.train_rmse_ = np.asarray(p["train_rmse"], dtype=float)
+            self.val_rmse_ = np.asarray(p["val_rmse"], dtype=float)
+            self.val_r2_ = float(p["val_r2"])
+        except KeyError as exc:
+            raise KsError(f"motor model parameters lack {exc.args[0]!r}") from None
+        if coefs[0].shape[0] != self.x_mean_.size or coefs[-1].shape[1] != self.y_mean_.size:
+            raise KsError("motor model weights do not match its scalers")
+        mlp = self._new_mlp()
+        mlp.coefs_ = coefs
+        mlp.intercepts_ = inter
+        mlp.n_layers_ = n_layers + 1
+        mlp.n_outputs_ = coefs[-1].shape[1]
+        mlp.n_features_in_ = coefs[0].shape[0]
+        mlp.out_activation_ = "identity"
+        mlp.n_iter_ = 0
+        self.mlp_ = mlp
+        return self
+
+
+def calibrate_motor_model(hand: HandConfig, *, n_samples: int = 300, seed: int = 0,
+                          hidden_layer_sizes: tuple[int, ...] = (32, 32)) -> tuple[ForceToCurrentMLP, CalibrationData]:
+    """`generate_calibration` then `ForceToCurrentMLP.fit`, both seeded by ``seed``."""
+    data = generate_calibration(hand, n_samples=n_samples, seed=seed)
+    mlp = ForceToCurrentMLP(hidden_layer_sizes, seed=seed).fit(data.features, data.current)
+    return mlp, data

@@ -1,0 +1,170 @@
+"""Synergistic trajectories e(t) of demonstrations on a common normalised time base.
+
+Each demonstration's joint angles are mapped to synergy coefficients (Eq. 1) and resampled
+(linear interpolation) on ``tau = (t - t_0) / duration`` in [0, 1] at ``n_samples`` equally
+spaced times; the real duration is kept as metadata. Velocities, when used, are
+``de/dtau = duration * de/dt`` (per unit of normalised time; divide by a duration in seconds
+to get per-second rates), by central differences on the common grid.
+
+The phase split of the paper: ``e_g`` is the grasp posture (coefficients at the end of the
+``grasp`` phase) and ``e_m`` the manipulation coefficients at the start and the end of the
+``manipulate`` phase; NaN where a demonstration lacks the phase.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+
+from ks_cli.learning._validation import LearningInputError
+from ks_cli.learning.synergies import Synergies
+
+PHASES: tuple[str, ...] = ("approach", "grasp", "manipulate", "release")
+MIN_DEMO_SAMPLES = 3
+
+
+@dataclass
+class SynergyTrajectories:
+    """Per-demonstration synergistic trajectories on one normalised time grid.
+
+    Attributes
+    ----------
+    names, objects, shapes : list of str, length D
+    tau : ndarray, shape (T,)
+        Normalised times in [0, 1].
+    e : ndarray, shape (D, T, k)
+        Synergy coefficients.
+    de : ndarray, shape (D, T, k)
+        ``de/dtau`` (per unit normalised time).
+    durations : ndarray, shape (D,)
+        Real durations (s).
+    phase_bounds : ndarray, shape (D, 4, 2)
+        (start, end) of each of `PHASES` in normalised time (NaN when absent).
+    e_g : ndarray, shape (D, k)
+        Coefficients at the end of the grasp phase.
+    e_m : ndarray, shape (D, 2, k)
+        Coefficients at the start and at the end of the manipulation phase.
+    sizes : ndarray, shape (D, 3)
+        Object extents (m, NaN when unknown).
+    """
+
+    names: list[str]
+    objects: list[str]
+    shapes: list[str]
+    tau: np.ndarray
+    e: np.ndarray
+    de: np.ndarray
+    durations: np.ndarray
+    phase_bounds: np.ndarray
+    e_g: np.ndarray
+    e_m: np.ndarray
+    sizes: np.ndarray
+    phase_names: tuple[str, ...] = field(default=PHASES)
+
+    @property
+    def n_demos(self) -> int:
+        return len(self.names)
+
+    @property
+    def n_synergies(self) -> int:
+        return int(self.e.shape[2])
+
+    def object_names(self) -> list[str]:
+        """Distinct object names in order of first appearance."""
+        return list(dict.fromkeys(self.objects))
+
+    def indices(self, objects: Sequence[str] | None = None, exclude: Sequence[str] = ()) -> np.ndarray:
+        """Indices of the demonstrations of ``objects`` (all when None) minus those of ``exclude``."""
+        keep = [i for i, o in enumerate(self.objects)
+                if (objects is None or o in objects) and o not in exclude]
+        return np.asarray(keep, dtype=int)
+
+    def gmm_data(self, idx: np.ndarray | None = None, with_velocity: bool = False) -> np.ndarray:
+        """Rows ``[tau, e_1..e_k]`` (and ``de_1..de_k``) of the selected demonstrations, shape (n T, 1 + O)."""
+        idx = np.arange(self.n_demos) if idx is None else np.asarray(idx, dtype=int)
+        T = self.tau.shape[0]
+        parts = [np.tile(self.tau, idx.size)[:, None], self.e[idx].reshape(idx.size * T, -1)]
+        if with_velocity:
+            parts.append(self.de[idx].reshape(idx.size * T, -1))
+        return np.concatenate(parts, axis=1)
+
+
+def _phase_bounds(phases: dict, t0: float, duration: float) -> np.ndarray:
+    out = np.full((len(PHASES), 2), np.nan)
+    for j, name in enumerate(PHASES):
+        if name in phases:
+            s, e = phases[name]
+            out[j] = [(s - t0) / duration, (e - t0) / duration]
+    return np.clip(out, 0.0, 1.0)
+
+
+def build_trajectories(demos: Sequence, synergies: Synergies, joints: Sequence[str],
+                       n_samples: int = 100) -> SynergyTrajectories:
+    """Map demonstrations to synergistic trajectories on a common normalised time grid.
+
+    Parameters
+    ----------
+    demos : sequence of `ks_cli.demos.model.Demonstration`
+        With ``t`` (T,) s and ``q`` (T, J) rad; columns are matched to ``joints`` by name.
+    synergies : fitted `Synergies`
+    joints : sequence of str, length J
+        The joint order of the synergies.
+    n_samples : int, default 100
+        Points of the common grid.
+
+    Returns
+    -------
+    SynergyTrajectories
+    """
+    if n_samples < MIN_DEMO_SAMPLES:
+        raise LearningInputError(f"the common time grid needs at least {MIN_DEMO_SAMPLES} samples, got {n_samples}")
+    tau = np.linspace(0.0, 1.0, int(n_samples))
+    k = synergies.n_synergies_
+    D = len(demos)
+    E = np.empty((D, tau.size, k))
+    dE = np.empty_like(E)
+    durations = np.empty(D)
+    bounds = np.empty((D, len(PHASES), 2))
+    e_g = np.full((D, k), np.nan)
+    e_m = np.full((D, 2, k), np.nan)
+    sizes = np.empty((D, 3))
+    for i, d in enumerate(demos):
+        q = np.asarray(d.q, dtype=float)
+        t = np.asarray(d.t, dtype=float)
+        cols = [list(d.joints).index(j) if j in d.joints else -1 for j in joints]
+        if -1 in cols:
+            missing = [j for j, c in zip(joints, cols) if c == -1]
+            raise LearningInputError(f"demonstration '{d.name}' lacks the joint(s) {', '.join(missing)}")
+        q = q[:, cols]
+        if t.shape[0] < MIN_DEMO_SAMPLES:
+            raise LearningInputError(
+                f"demonstration '{d.name}' has {t.shape[0]} samples; the GMM needs at least {MIN_DEMO_SAMPLES}")
+        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(q))):
+            raise LearningInputError(f"demonstration '{d.name}' contains NaN or infinite values")
+        if np.any(np.diff(t) <= 0):
+            raise LearningInputError(f"demonstration '{d.name}' has time stamps that do not increase")
+        dur = float(t[-1] - t[0])
+        s = (t - t[0]) / dur
+        e_raw = synergies.transform(q)
+        E[i] = np.column_stack([np.interp(tau, s, e_raw[:, j]) for j in range(k)])
+        dE[i] = np.gradient(E[i], tau, axis=0)
+        durations[i] = dur
+        bounds[i] = _phase_bounds(d.phases, float(t[0]), dur)
+        gi = PHASES.index("grasp")
+        mi = PHASES.index("manipulate")
+        interp = lambda x: np.array([np.interp(x, tau, E[i][:, j]) for j in range(k)])  # noqa: E731
+        if np.isfinite(bounds[i, gi, 1]):
+            e_g[i] = interp(bounds[i, gi, 1])
+        if np.all(np.isfinite(bounds[i, mi])):
+            e_m[i, 0] = interp(bounds[i, mi, 0])
+            e_m[i, 1] = interp(bounds[i, mi, 1])
+        sizes[i] = np.asarray(d.object_size, dtype=float).reshape(3)
+    return SynergyTrajectories(
+        names=[str(d.name) for d in demos], objects=[str(d.object) or "unknown" for d in demos],
+        shapes=[str(d.object_shape) for d in demos], tau=tau, e=E, de=dE, durations=durations,
+        phase_bounds=bounds, e_g=e_g, e_m=e_m, sizes=sizes)
+
+
+__all__ = ["SynergyTrajectories", "build_trajectories", "PHASES", "MIN_DEMO_SAMPLES"]

@@ -1,0 +1,76 @@
+"""Euclidean cluster extraction (paper Eq. 5; PCL's ``EuclideanClusterExtraction``) with bounded memory.
+
+Two points belong to the same cluster when a chain of points links them with every step
+shorter than the tolerance ``eps``. The neighbour graph is built with a k-d tree in chunks of
+points (``scipy.spatial.cKDTree.sparse_distance_matrix`` of one chunk against the whole cloud)
+and merged into connected components chunk by chunk (``scipy.sparse.csgraph``), so memory is
+bounded by the neighbours of one chunk, unlike Open3D's DBSCAN, which holds every point's
+neighbourhood at once.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import sparse
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+
+def _components(n: int, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+    g = sparse.coo_matrix((np.ones(i.size, dtype=np.int8), (i, j)), shape=(n, n)).tocsr()
+    return connected_components(g, directed=False)[1]
+
+
+def euclidean_clusters(
+    points: np.ndarray,
+    tolerance: float,
+    min_size: int = 1,
+    max_size: int | None = None,
+    *,
+    chunk_size: int = 50_000,
+) -> np.ndarray:
+    """Cluster labels of points by Euclidean connectivity.
+
+    Parameters
+    ----------
+    points : (N, 3) m.
+    tolerance : m, the largest step between neighbouring points of one cluster (eps).
+    min_size, max_size : clusters with fewer / more points are discarded (PCL's
+        ``setMinClusterSize`` / ``setMaxClusterSize``; Eq. 5's M_np is ``min_size``).
+    chunk_size : points per neighbour query (memory bound: about chunk_size x neighbours).
+
+    Returns
+    -------
+    labels : (N,) int64: 0, 1, ... by decreasing cluster size (ties by lowest point index),
+        -1 for points in discarded clusters.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    n = len(points)
+    if n == 0:
+        return np.zeros(0, dtype=np.int64)
+    tree = cKDTree(points)
+    if n <= chunk_size:
+        pairs = tree.query_pairs(float(tolerance), output_type="ndarray")
+        comp = _components(n, pairs[:, 0], pairs[:, 1]) if len(pairs) else np.arange(n)
+    else:
+        comp = np.arange(n)
+        order = np.lexsort(np.floor(points / max(tolerance, 1e-9) / 8.0).T[::-1])  # spatially compact chunks
+        for start in range(0, n, chunk_size):
+            idx = order[start:start + chunk_size]
+            sub = cKDTree(points[idx])
+            m = sub.sparse_distance_matrix(tree, float(tolerance), output_type="coo_matrix")
+            if m.nnz == 0:
+                continue
+            ci, cj = comp[idx[m.row]], comp[m.col]
+            merged = _components(n, ci, cj)
+            comp = merged[comp]
+    _, comp, sizes = np.unique(comp, return_inverse=True, return_counts=True)
+    valid = sizes >= max(1, int(min_size))
+    if max_size is not None and max_size > 0:
+        valid &= sizes <= int(max_size)
+    first = np.full(sizes.size, n, dtype=np.int64)
+    np.minimum.at(first, comp, np.arange(n))
+    ranked = [c for c in np.lexsort((first, -sizes)) if valid[c]]
+    new = np.full(sizes.size, -1, dtype=np.int64)
+    new[ranked] = np.arange(len(ranked))
+    return new[comp]

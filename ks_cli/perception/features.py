@@ -1,0 +1,161 @@
+"""Per-cluster shape features for the SVM (paper Section II-B).
+
+`cluster_features` turns one cluster's points (in the base frame) and the table plane into a
+fixed-length vector whose entries are named by `FEATURE_NAMES`; `FEATURE_SET` names the whole
+set so that a classifier trained on another set is refused.
+
+Features
+--------
+* ``obb_extent_0..2``: extents of the points along their principal axes, sorted (m).
+* ``horizontal_extent_0..1``: sides of the minimum-area rectangle around the points projected on
+  the table, sorted (m).
+* ``height``, ``height_mean``, ``height_std``: 98th percentile / mean / std of the heights above the table (m).
+* ``linearity``, ``planarity``, ``sphericity``: covariance eigenvalue ratios
+  (l1-l2)/l1, (l2-l3)/l1, l3/l1 (l1 >= l2 >= l3).
+* ``log_visible_area``: log of the visible area (n_points x spacing^2, m^2; spacing = median
+  nearest-neighbour distance, which makes the count independent of the voxel size) and
+  ``fill_ratio`` visible area over the rectangle's area (point density).
+* ``curvature_mean``, ``curvature_std``, ``curvature_p90``: surface variation l3/(l1+l2+l3) of
+  each point's 12 nearest neighbours.
+* ``fpfh_00..32``: mean Fast Point Feature Histogram (Open3D), normals oriented toward the viewpoint.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+FEATURE_SET = "ks-cluster-features-v1"
+N_FPFH = 33
+FEATURE_NAMES: tuple[str, ...] = (
+    "obb_extent_0", "obb_extent_1", "obb_extent_2",
+    "horizontal_extent_0", "horizontal_extent_1",
+    "height", "height_mean", "height_std",
+    "linearity", "planarity", "sphericity",
+    "log_visible_area", "fill_ratio",
+    "curvature_mean", "curvature_std", "curvature_p90",
+    *(f"fpfh_{i:02d}" for i in range(N_FPFH)),
+)
+
+
+def table_basis(normal: np.ndarray) -> np.ndarray:
+    """(3, 2) orthonormal in-plane axes of a plane with unit ``normal`` (deterministic)."""
+    n = np.asarray(normal, dtype=float)
+    a = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    a /= np.linalg.norm(a)
+    return np.stack([a, np.cross(n, a)], axis=1)
+
+
+def min_area_rectangle(uv: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """Minimum-area rectangle around 2-D points (M, 2) (rotating calipers on the convex hull).
+
+    Returns
+    -------
+    centre : (2,); sides : (2,) with sides[0] >= sides[1]; angle : rad, direction of the long side.
+    """
+    from scipy.spatial import ConvexHull, QhullError
+
+    uv = np.asarray(uv, dtype=float)
+    try:
+        hull = uv[ConvexHull(uv).vertices]
+    except (QhullError, ValueError):
+        hull = uv
+    if len(hull) < 3:
+        c = uv.mean(axis=0)
+        d = uv.max(axis=0) - uv.min(axis=0)
+        return c, np.sort(d)[::-1], 0.0
+    edges = np.roll(hull, -1, axis=0) - hull
+    angles = np.unique(np.mod(np.arctan2(edges[:, 1], edges[:, 0]), np.pi / 2))
+    c, s = np.cos(angles), np.sin(angles)
+    # coordinates of hull points in each candidate frame: (A, M)
+    x = hull[None, :, 0] * c[:, None] + hull[None, :, 1] * s[:, None]
+    y = -hull[None, :, 0] * s[:, None] + hull[None, :, 1] * c[:, None]
+    wx, wy = x.max(1) - x.min(1), y.max(1) - y.min(1)
+    k = int(np.argmin(wx * wy))
+    cx, cy = (x[k].max() + x[k].min()) / 2, (y[k].max() + y[k].min()) / 2
+    centre = np.array([cx * c[k] - cy * s[k], cx * s[k] + cy * c[k]])
+    ang = angles[k]
+    if wy[k] > wx[k]:
+        ang += np.pi / 2
+        sides = np.array([wy[k], wx[k]])
+    else:
+        sides = np.array([wx[k], wy[k]])
+    ang = float(np.mod(ang + np.pi / 2, np.pi) - np.pi / 2)  # in [-pi/2, pi/2)
+    return centre, sides, ang
+
+
+def _eig_features(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    c = points - points.mean(axis=0)
+    cov = c.T @ c / max(len(points) - 1, 1)
+    w, v = np.linalg.eigh(cov)
+    w, v = w[::-1], v[:, ::-1]
+    proj = c @ v
+    extents = proj.max(axis=0) - proj.min(axis=0)
+    return np.clip(w, 0.0, None), v, np.sort(extents)[::-1]
+
+
+def surface_variation(points: np.ndarray, k: int = 12, tree: cKDTree | None = None) -> np.ndarray:
+    """(N,) l3 / (l1 + l2 + l3) of the covariance of each point's ``k`` nearest neighbours."""
+    n = len(points)
+    k = int(min(k, n))
+    if k < 3:
+        return np.zeros(n)
+    tree = cKDTree(points) if tree is None else tree
+    _, idx = tree.query(points, k=k)
+    nb = points[idx]  # (N, k, 3)
+    nb = nb - nb.mean(axis=1, keepdims=True)
+    cov = np.einsum("nki,nkj->nij", nb, nb) / k
+    w = np.linalg.eigvalsh(cov)
+    return w[:, 0] / np.maximum(w.sum(axis=1), 1e-18)
+
+
+def mean_fpfh(points: np.ndarray, viewpoint: np.ndarray, normal_radius: float, fpfh_radius: float) -> np.ndarray:
+    """Mean FPFH histogram (33,) of a cluster (Open3D), normals oriented toward ``viewpoint``."""
+    from ks_cli._o3d import o3d
+
+    if len(points) < 5:
+        return np.zeros(N_FPFH)
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(points, dtype=np.float64)))
+    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=float(normal_radius), max_nn=30))
+    pcd.orient_normals_towards_camera_location(np.asarray(viewpoint, dtype=float))
+    f = o3d.pipelines.registration.compute_fpfh_feature(
+        pcd, o3d.geometry.KDTreeSearchParamHybrid(radius=float(fpfh_radius), max_nn=100))
+    return np.asarray(f.data).mean(axis=1) / 100.0
+
+
+def cluster_features(points: np.ndarray, table: np.ndarray, viewpoint: np.ndarray, *,
+                     normal_radius: float = 0.012, fpfh_radius: float = 0.025) -> np.ndarray:
+    """The feature vector (len(FEATURE_NAMES),) of one cluster.
+
+    Parameters
+    ----------
+    points : (M, 3) the cluster's points in the base frame (m), M >= 3.
+    table : (4,) the table plane, unit normal pointing up.
+    viewpoint : (3,) the sensor position (m) in the same frame.
+    normal_radius, fpfh_radius : m, Open3D search radii for normals and FPFH.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    n_up, d = np.asarray(table[:3], dtype=float), float(table[3])
+    h = pts @ n_up + d
+    w, _, obb = _eig_features(pts)
+    l1 = max(w[0], 1e-18)
+    uv = pts @ table_basis(n_up)
+    _, sides, _ = min_area_rectangle(uv)
+    tree = cKDTree(pts)
+    if len(pts) >= 2:
+        dist, _ = tree.query(pts, k=2)
+        spacing = float(np.median(dist[:, 1]))
+    else:
+        spacing = 0.0
+    area = len(pts) * spacing ** 2
+    curv = surface_variation(pts, 12, tree)
+    feats = [
+        *obb,
+        sides[0], sides[1],
+        float(np.percentile(h, 98)), float(h.mean()), float(h.std()),
+        (w[0] - w[1]) / l1, (w[1] - w[2]) / l1, w[2] / l1,
+        float(np.log(max(area, 1e-8))), float(area / max(sides[0] * sides[1], 1e-8)),
+        float(curv.mean()), float(curv.std()), float(np.percentile(curv, 90)),
+        *mean_fpfh(pts, viewpoint, normal_radius, fpfh_radius),
+    ]
+    return np.asarray(feats, dtype=np.float64)

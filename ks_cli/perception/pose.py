@@ -1,0 +1,166 @@
+"""Object pose from a cluster (Algorithm 1 line 11): centroid, orientation, extents, in the base frame.
+
+A single depth view sees only the near side of an object, so the mean of its points
+(``centroid_raw``) lies in front of the object's centre. `estimate_pose` corrects it with the
+class's shape prior (`SHAPE_PRIORS`) and reports the correction:
+
+* ``round`` (egg, grape, sphere): a sphere is fitted to the points by Gauss-Newton least
+  squares, starting from the raw centroid pushed back along the viewing ray by the prior radius;
+  its centre is the horizontal position (the fitted radius is reported), and the height is half
+  the object's top height above the table (it rests on it).
+* ``upright`` (every other class, and unlabelled / unknown clusters): objects standing on the
+  table; the points' projection on the table covers the object's footprint (top faces and
+  near sides project inside it), so the centre of the minimum-area rectangle around the
+  projection is the horizontal position and half the top height the vertical one.
+
+Orientation: the object's support frame, right-handed: z = the table normal (up), x = the long
+side of the minimum-area footprint rectangle (a principal axis of the footprint), signed to
+point along +x of the base frame (or +y when perpendicular), y = z x x. ``principal_axes``
+gives the plain 3-D principal axes (sign-stable) for clusters without a table.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ks_cli.perception.features import min_area_rectangle, table_basis
+
+SHAPE_PRIORS: dict[str, str] = {"egg": "round", "grape": "round", "sphere": "round"}
+"""Shape prior per class; classes not listed are ``upright``."""
+
+
+@dataclass
+class ObjectPose:
+    """Pose of one object (base frame, metres).
+
+    Attributes
+    ----------
+    centroid : (3,) shape-prior corrected centre; centroid_raw : (3,) mean of the points.
+    rotation : (3, 3) columns = object x, y, z axes; orientation_wxyz : (4,) the same, w first.
+    extent : (3,) sizes along the object's x, y, z axes.
+    prior : the shape prior used; correction : (3,) centroid - centroid_raw; radius : m, fitted
+        sphere radius (round prior) or nan.
+    """
+
+    centroid: np.ndarray
+    centroid_raw: np.ndarray
+    rotation: np.ndarray
+    orientation_wxyz: np.ndarray
+    extent: np.ndarray
+    prior: str
+    correction: np.ndarray
+    radius: float = float("nan")
+
+
+def rotation_to_quat_wxyz(R: np.ndarray) -> np.ndarray:
+    """Unit quaternion (4,) w-first with w >= 0 of a rotation matrix (3, 3)."""
+    R = np.asarray(R, dtype=float)
+    tr = np.trace(R)
+    if tr > 0:
+        s = 2.0 * np.sqrt(tr + 1.0)
+        q = np.array([0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s])
+    else:
+        i = int(np.argmax(np.diag(R)))
+        j, k = (i + 1) % 3, (i + 2) % 3
+        s = 2.0 * np.sqrt(max(1.0 + R[i, i] - R[j, j] - R[k, k], 1e-18))
+        q = np.zeros(4)
+        q[0] = (R[k, j] - R[j, k]) / s
+        q[1 + i] = 0.25 * s
+        q[1 + j] = (R[j, i] + R[i, j]) / s
+        q[1 + k] = (R[k, i] + R[i, k]) / s
+    q /= np.linalg.norm(q)
+    return q if q[0] >= 0 else -q
+
+
+def quat_wxyz_to_rotation(q: np.ndarray) -> np.ndarray:
+    """Rotation matrix (3, 3) of a quaternion (4,) w first."""
+    w, x, y, z = np.asarray(q, dtype=float) / np.linalg.norm(q)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def _sign_stable(v: np.ndarray, refs: tuple[np.ndarray, ...]) -> np.ndarray:
+    for r in refs:
+        s = float(v @ r)
+        if abs(s) > 1e-6:
+            return v if s > 0 else -v
+    return v
+
+
+def principal_axes(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Principal axes (3, 3) (columns, decreasing variance, right-handed) and extents (3,) of points.
+
+    Signs: each of the first two axes points along the base frame's first axis (x, then y, then z)
+    with which it is not perpendicular; the third is their cross product.
+    """
+    c = points - points.mean(axis=0)
+    w, v = np.linalg.eigh(c.T @ c)
+    v = v[:, ::-1]
+    ex = np.eye(3)
+    a0 = _sign_stable(v[:, 0], (ex[0], ex[1], ex[2]))
+    a1 = _sign_stable(v[:, 1], (ex[0], ex[1], ex[2]))
+    R = np.stack([a0, a1, np.cross(a0, a1)], axis=1)
+    proj = c @ R
+    return R, proj.max(axis=0) - proj.min(axis=0)
+
+
+def fit_sphere(points: np.ndarray, c0: np.ndarray, r0: float, iterations: int = 20) -> tuple[np.ndarray, float]:
+    """Least-squares sphere (centre (3,), radius) through points (M, 3), Gauss-Newton from (c0, r0)."""
+    c, r = np.asarray(c0, dtype=float).copy(), float(r0)
+    for _ in range(iterations):
+        diff = points - c
+        dist = np.linalg.norm(diff, axis=1)
+        dist = np.maximum(dist, 1e-12)
+        res = dist - r
+        J = np.hstack([-diff / dist[:, None], -np.ones((len(points), 1))])
+        step, *_ = np.linalg.lstsq(J, -res, rcond=None)
+        c += step[:3]
+        r += step[3]
+        if np.linalg.norm(step) < 1e-7:
+            break
+    return c, abs(r)
+
+
+def estimate_pose(points: np.ndarray, table: np.ndarray, viewpoint: np.ndarray, label: str = "",
+                  prior_radius: float | None = None) -> ObjectPose:
+    """Pose of a cluster standing on ``table`` (see the module docstring).
+
+    Parameters
+    ----------
+    points : (M, 3) the cluster's points (m, base frame).
+    table : (4,) table plane, unit normal pointing up.
+    viewpoint : (3,) sensor position (m).
+    label : class label (chooses the shape prior).
+    prior_radius : m, starting radius of the sphere fit (default: half the footprint's short side).
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    n, d = np.asarray(table[:3], dtype=float), float(table[3])
+    raw = pts.mean(axis=0)
+    basis = table_basis(n)
+    uv = pts @ basis
+    centre_uv, sides, ang = min_area_rectangle(uv)
+    h = pts @ n + d
+    top = float(np.percentile(h, 99)) if len(h) >= 10 else float(h.max())
+    # support frame
+    x = basis @ np.array([np.cos(ang), np.sin(ang)])
+    x = _sign_stable(x, (np.array([1.0, 0, 0]), np.array([0, 1.0, 0])))
+    R = np.stack([x, np.cross(n, x), n], axis=1)
+    extent = np.array([sides[0], sides[1], top])
+    prior = SHAPE_PRIORS.get(label, "upright")
+    radius = float("nan")
+    if prior == "round" and len(pts) >= 8:
+        r0 = float(prior_radius) if prior_radius else max(float(sides[1]) / 2.0, 1e-3)
+        ray = raw - np.asarray(viewpoint, dtype=float)
+        ray /= max(np.linalg.norm(ray), 1e-12)
+        c, radius = fit_sphere(pts, raw + r0 * ray, r0)
+        c = c - (float(c @ n + d) - top / 2.0) * n
+    else:
+        prior = "upright"
+        c = basis @ centre_uv + (-d) * n + (top / 2.0) * n
+    return ObjectPose(centroid=c, centroid_raw=raw, rotation=R, orientation_wxyz=rotation_to_quat_wxyz(R),
+                      extent=extent, prior=prior, correction=c - raw, radius=radius)

@@ -1,0 +1,382 @@
+"""Object mechanics: damage (egg, grape), the squeezable ketchup bottle and pouring, tray chambers.
+
+Damage
+------
+`BreakageMonitor` watches the contact forces on an object's geoms (its body and child bodies)
+every step: the contact forces between the object and each other geom are summed (one finger pad
+pressing with several contact points is one force), the largest magnitude is the step's
+*pair force*, a moving average over ``window_steps`` steps rejects single-step solver spikes,
+and the object is broken (egg) or crushed (grape) once that force exceeds ``force_limit`` (N,
+from the object's `ObjectSpec`). ``peak_force`` records the largest filtered force seen.
+
+The ketchup bottle
+------------------
+`ketchup_body_xml` builds a bottle whose squeeze is a real mechanism: a rigid bottom, shoulder
+and nozzle (full radius) and, around the middle band, ``n_walls`` wall plates on radial slide
+joints with stiffness and damping (a compliant wall). Finger pressure pushes the plates in; the
+plates collide with the fingers, the table and other objects, not with each other (``contype=1
+conaffinity=2``). `PourModel` turns the plates' inward displacements into a squeezed volume
+``dV = eta * sum(A_wall * u_k)`` and the volume into flow: squeezing raises a pending volume
+(pressure) that escapes through the nozzle with time constant ``tau``; the escaping volume is
+ketchup only in proportion to how far the opening points down (``s = clip((c - c0)/(1 - c0), 0,
+1)`` with ``c = -z_bottle . z_world``), otherwise it is air; releasing the squeeze lets air back
+in (the pending volume never goes negative). Poured mass integrates ``density * s * flow`` up to
+the bottle's content. Upright or unsqueezed, nothing pours. (The bottle's rigid-body mass is
+not reduced as ketchup leaves: at most a few tens of grams of 117 g.)
+
+Tray chambers
+-------------
+`in_chamber` tells whether an object rests in one of a tray's chambers (xy distance to the
+chamber centre and height above its floor).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ks_cli.errors import KsError
+
+# ------------------------------------------------------------------------------------ damage
+
+
+def _body_id(model: Any, body: int | str) -> int:
+    import mujoco
+
+    if isinstance(body, str):
+        b = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, body)
+        if b < 0:
+            raise KsError(f"the MuJoCo model has no body named {body!r}")
+        return b
+    return int(body)
+
+
+def subtree_geoms(model: Any, body: int | str) -> np.ndarray:
+    """Geom ids of a body and all its descendants, shape (n,)."""
+    root = _body_id(model, body)
+    inside = np.zeros(model.nbody, dtype=bool)
+    for b in range(model.nbody):
+        node = b
+        while node > 0 and node != root:
+            node = int(model.body_parentid[node])
+        inside[b] = node == root
+    return np.flatnonzero(inside[np.asarray(model.geom_bodyid)])
+
+
+def object_contact_forces(model: Any, data: Any, geoms: np.ndarray) -> dict[int, np.ndarray]:
+    """Total contact force (3,) (N, world) on the object from each other geom touching it.
+
+    ``geoms`` are the object's geom ids; the result maps the other geom's id to the force the
+    object receives from it.
+    """
+    import mujoco
+
+    out: dict[int, np.ndarray] = {}
+    ncon = data.ncon
+    if not ncon:
+        return out
+    gset = np.asarray(geoms, dtype=int)
+    pair = data.contact.geom[:ncon]
+    in1 = np.isin(pair[:, 0], gset)
+    in2 = np.isin(pair[:, 1], gset)
+    hits = np.flatnonzero((in1 ^ in2) & (data.contact.efc_address[:ncon] >= 0))
+    f6 = np.zeros(6)
+    for i in hits:
+        mujoco.mj_contactForce(model, data, int(i), f6)
+        f2 = data.contact.frame[i].reshape(3, 3).T @ f6[:3]  # force on geom2
+        if in2[i]:
+            other, f = int(pair[i, 0]), f2
+        else:
+            other, f = int(pair[i, 1]), -f2
+        out[other] = out.get(other, np.zeros(3)) + f
+    return out
+
+
+class BreakageMonitor:
+    """Detects an egg breaking / a grape being crushed (module docstring).
+
+    Parameters
+    ----------
+    model : mujoco.MjModel
+    object_body : body name or id (its subtree's geoms are the object).
+    force_limit : float or None
+        N; ``None`` never breaks (the force is still recorded).
+    window_steps : int
+        Moving-average length (steps) of the pair force before the threshold test.
+
+    Attributes
+    ----------
+    force : float  filtered pair force now (N).
+    peak_force : float  largest filtered force so far (N).
+    broken : bool ; broken_time : float (s, ``nan`` while intact).
+    """
+
+    def __init__(self, model: Any, object_body: int | str, force_limit: float | None, *, window_steps: int = 3) -> None:
+        if force_limit is not None and not (np.isfinite(force_limit) and force_limit > 0):
+            raise KsError(f"object force limit must be a positive number of newtons, got {force_limit!r}")
+        if window_steps < 1:
+            raise KsError(f"window_steps must be >= 1, got {window_steps}")
+        self.body = _body_id(model, object_body)
+        self.geoms = subtree_geoms(model, self.body)
+        self.force_limit = None if force_limit is None else float(force_limit)
+        self.window_steps = int(window_steps)
+        self.reset()
+
+    def reset(self) -> None:
+        self._hist = np.zeros(self.window_steps)
+        self._n = 0
+        self.force = 0.0
+        self.raw_force = 0.0
+        self.peak_force = 0.0
+        self.broken = False
+        self.broken_time = float("nan")
+
+    def update(self, model: Any, data: Any) -> float:
+        """Process the current step; returns the filtered pair force (N)."""
+        forces = object_contact_forces(model, data, self.geoms)
+        self.raw_force = max((float(np.linalg.norm(f)) for f in forces.values()), default=0.0)
+        self._hist[self._n % self.window_steps] = self.raw_force
+        self._n += 1
+        self.force = float(self._hist[: min(self._n, self.window_steps)].mean())
+        self.peak_force = max(self.peak_force, self.force)
+        if not self.broken and self.force_limit is not None and self.force > self.force_limit:
+            self.broken = True
+            self.broken_time = float(data.time)
+        return self.force
+
+
+# ----------------------------------------------------------------------------------- ketchup
+@dataclass(frozen=True)
+class BottleParams:
+    """The compliant ketchup bottle (SI units).
+
+    n_walls : wall plates around the middle band.
+    wall_thickness : m.  travel : maximum inward displacement of a plate (m).
+    stiffness : N/m per plate.  damping : N s/m per plate.  wall_mass : kg per plate (heavy
+        enough that MuJoCo's mass-scaled soft contact stays stiff: ~1 mm at 4 N).
+    solref : contact solref of the plates (stiffer than MuJoCo's default 0.02 s).
+    band_half_height : half height of the squeezable band, centred on the bottle (m).
+    nozzle_length, nozzle_radius : the rigid nozzle at the top (m), inside the bottle's height.
+    """
+
+    n_walls: int = 8
+    wall_thickness: float = 0.004
+    travel: float = 0.006
+    stiffness: float = 1000.0
+    damping: float = 3.0
+    wall_mass: float = 0.008
+    solref: tuple[float, float] = (0.005, 1.0)
+    band_half_height: float = 0.045
+    nozzle_length: float = 0.018
+    nozzle_radius: float = 0.009
+
+
+def _v(x: Any) -> str:
+    return " ".join(f"{float(a):.8g}" for a in np.atleast_1d(x))
+
+
+def ketchup_body_xml(spec: Any, name: str = "ketchup", pos: Any = (0.0, 0.0, 0.0),
+                     quat_wxyz: Any = (1.0, 0.0, 0.0, 0.0), *, free: bool = True,
+                     params: BottleParams = BottleParams(), group: int = 0, indent: str = "    ") -> str:
+    """MJCF ``<body>`` of a squeezable bottle for ``Placement(..., body_xml=...)``.
+
+    ``spec`` is a cylinder `ObjectSpec` (``size = (radius, half_length)``, mass, friction); the
+    body is named ``name`` with a free joint ``<name>_free``, rigid geoms ``<name>_g0..g3``, wall
+    bodies/joints/geoms ``<name>_wall<k>`` and a site ``<name>_opening`` at the nozzle tip (body
+    ``+z``). Total mass equals ``spec.mass``. The outer envelope equals the plain cylinder's.
+    """
+    if getattr(spec, "shape", None) != "cylinder":
+        raise KsError(f"the ketchup bottle needs a cylinder spec, got {getattr(spec, 'shape', spec)!r}")
+    r, h = float(spec.size[0]), float(spec.size[1])
+    p = params
+    hb = p.band_half_height
+    if not (0 < hb < h - p.nozzle_length - 0.005) or p.n_walls < 3:
+        raise KsError("bottle params: band_half_height must leave room for the shoulder and nozzle; n_walls >= 3")
+    r_core = r - p.wall_thickness - p.travel - 0.001
+    if r_core <= 0.003:
+        raise KsError("bottle params: wall thickness + travel exceed the bottle's radius")
+    mu = float(spec.friction)
+    fr = f'friction="{mu:.4g} 0.005 0.0001" condim="4"'
+    rgba = _v(spec.rgba)
+    wall_total = p.n_walls * p.wall_mass
+    if wall_total >= spec.mass:
+        raise KsError("bottle params: the walls weigh more than the bottle")
+    # rigid parts: bottom, shoulder, nozzle, core (mass split by volume)
+    sh_top = h - p.nozzle_length
+    rigid = [
+        ("cylinder", (r, (h - hb) / 2), (0, 0, -(h + hb) / 2)),
+        ("cylinder", (r, (sh_top - hb) / 2), (0, 0, (sh_top + hb) / 2)),
+        ("cylinder", (p.nozzle_radius, p.nozzle_length / 2), (0, 0, h - p.nozzle_length / 2)),
+        ("cylinder", (r_core, hb), (0, 0, 0)),
+    ]
+    vols = [math.pi * s[0] ** 2 * 2 * s[1] for _, s, _ in rigid]
+    m_rigid = spec.mass - wall_total
+    lines = [f'{indent}<body name="{name}" pos="{_v(pos)}" quat="{_v(quat_wxyz)}">']
+    if free:
+        lines.append(f'{indent}  <freejoint name="{name}_free"/>')
+    for i, ((gt, size, gpos), vol) in enumerate(zip(rigid, vols)):
+        lines.append(f'{indent}  <geom name="{name}_g{i}" type="{gt}" size="{_v(size)}" pos="{_v(gpos)}" '
+                     f'mass="{m_rigid * vol / sum(vols):.8g}" rgba="{rgba}" {fr} group="{group}"/>')
+    lines.append(f'{indent}  <site name="{name}_opening" pos="0 0 {h:.8g}" size="0.003"/>')
+    half_w = 0.97 * r * math.tan(math.pi / p.n_walls)
+    rw = r - p.wall_thickness / 2
+    for k in range(p.n_walls):
+        a = 2 * math.pi * k / p.n_walls
+        q = (math.cos(a / 2), 0.0, 0.0, math.sin(a / 2))
+        lines += [
+            f'{indent}  <body name="{name}_wall{k}" pos="{_v((rw * math.cos(a), rw * math.sin(a), 0.0))}" quat="{_v(q)}">',
+            f'{indent}    <joint name="{name}_wall{k}" type="slide" axis="-1 0 0" range="0 {p.travel:.8g}" limited="true" '
+            f'stiffness="{p.stiffness:.8g}" springref="0" damping="{p.damping:.8g}"/>',
+            f'{indent}    <geom name="{name}_wall{k}" type="box" size="{_v((p.wall_thickness / 2, half_w, hb))}" '
+            f'mass="{p.wall_mass:.8g}" rgba="{rgba}" {fr} solref="{_v(p.solref)}" contype="1" conaffinity="2" '
+            f'group="{group}"/>',
+            f"{indent}  </body>",
+        ]
+    lines.append(f"{indent}</body>")
+    return "\n".join(lines)
+
+
+@dataclass(frozen=True)
+class PourParams:
+    """Flow model of `PourModel`.
+
+    volume_factor : eta, the fraction of plate area x displacement that is displaced volume.
+    tau : s, time constant of the outflow of the pending (squeezed) volume through the nozzle.
+    density : g/ml of ketchup.
+    min_down : c0, cosine threshold: ketchup leaves only when ``-z_bottle . z_world > c0``
+        (0.26: the opening at least 15 degrees below horizontal); full flow when inverted.
+    content_g : ketchup in the bottle (g); pouring stops when it is used up.
+    """
+
+    volume_factor: float = 0.6
+    tau: float = 0.25
+    density: float = 1.1
+    min_down: float = 0.26
+    content_g: float = 60.0
+
+
+class PourModel:
+    """Ketchup flow from the bottle built by `ketchup_body_xml` (module docstring).
+
+    Parameters
+    ----------
+    model : mujoco.MjModel
+    bottle : the bottle's body name (walls ``<bottle>_wall<k>``, site ``<bottle>_opening``).
+    params : PourParams
+
+    Attributes
+    ----------
+    poured_g : float  ketchup poured so far (g).
+    flow_g_s : float  ketchup flow now (g/s).
+    pending_ml : float  squeezed volume not yet expelled (ml).
+    squeeze_ml : float  current squeeze volume (ml).
+    """
+
+    def __init__(self, model: Any, bottle: str = "ketchup", params: PourParams = PourParams()) -> None:
+        import mujoco
+
+        self.params = params
+        self.body = _body_id(model, bottle)
+        qadr, areas = [], []
+        k = 0
+        while True:
+            j = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, f"{bottle}_wall{k}")
+            if j < 0:
+                break
+            g = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"{bottle}_wall{k}")
+            qadr.append(int(model.jnt_qposadr[j]))
+            size = model.geom_size[g]
+            areas.append(4.0 * size[1] * size[2])
+            k += 1
+        if not qadr:
+            raise KsError(f"body {bottle!r} has no compliant walls (build it with ketchup_body_xml)")
+        self.wall_qpos = np.array(qadr, dtype=int)
+        self.wall_area = np.array(areas)
+        self.opening_site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, f"{bottle}_opening")
+        self.reset()
+
+    def reset(self) -> None:
+        self.poured_g = 0.0
+        self.flow_g_s = 0.0
+        self.pending_ml = 0.0
+        self.squeeze_ml = 0.0
+        self._last_ml: float | None = None
+
+    def wall_displacement(self, data: Any) -> np.ndarray:
+        """Inward displacement of each wall plate (n_walls,) (m)."""
+        return np.clip(data.qpos[self.wall_qpos], 0.0, None)
+
+    def squeeze_volume(self, data: Any) -> float:
+        """Squeezed volume (ml) = eta * sum(area * displacement)."""
+        return float(self.params.volume_factor * np.dot(self.wall_area, self.wall_displacement(data)) * 1e6)
+
+    def downwardness(self, data: Any) -> float:
+        """``c = -z_bottle . z_world``: 1 inverted, 0 horizontal, -1 upright."""
+        return float(-data.xmat[self.body].reshape(3, 3)[2, 2])
+
+    def pour_fraction(self, data: Any) -> float:
+        """``s`` in [0, 1]: the fraction of the outflow that is ketchup."""
+        c0 = self.params.min_down
+        return float(np.clip((self.downwardness(data) - c0) / (1.0 - c0), 0.0, 1.0))
+
+    def update(self, model: Any, data: Any, dt: float | None = None) -> float:
+        """Advance the flow by ``dt`` (default the model's timestep); returns the flow (g/s)."""
+        dt = float(model.opt.timestep) if dt is None else float(dt)
+        p = self.params
+        v = self.squeeze_volume(data)
+        dv = 0.0 if self._last_ml is None else v - self._last_ml
+        self._last_ml = v
+        self.squeeze_ml = v
+        self.pending_ml = max(0.0, self.pending_ml + dv)
+        out_ml = self.pending_ml * (1.0 - math.exp(-dt / p.tau))
+        self.pending_ml -= out_ml
+        s = self.pour_fraction(data)
+        remaining = max(0.0, p.content_g - self.poured_g)
+        grams = min(remaining, p.density * s * out_ml)
+        self.poured_g += grams
+        self.flow_g_s = grams / dt if dt > 0 else 0.0
+        return self.flow_g_s
+
+
+# ------------------------------------------------------------------------------------- tray
+def in_chamber(obj_pos: np.ndarray, chamber_centres_world: np.ndarray, *, xy_tol: float = 0.01,
+               max_height: float = 0.04) -> tuple[bool, int, float]:
+    """Whether an object rests in a tray chamber.
+
+    Parameters
+    ----------
+    obj_pos : array, shape (3,)
+        Object centre in the world (m).
+    chamber_centres_world : array, shape (n, 3)
+        Chamber floor centres in the world (m): ``R_tray @ tray_chamber_centres(spec) + p_tray``.
+    xy_tol : float
+        Maximum horizontal distance (m) from the chamber centre (1 cm).
+    max_height : float
+        Maximum height (m) of the object's centre above the chamber floor (resting, not held
+        above it).
+
+    Returns
+    -------
+    (inside, index, distance) : whether it rests in a chamber, the nearest chamber's index and
+        its horizontal distance (m).
+    """
+    c = np.asarray(chamber_centres_world, dtype=float).reshape(-1, 3)
+    p = np.asarray(obj_pos, dtype=float)
+    d = np.linalg.norm(c[:, :2] - p[:2], axis=1)
+    i = int(np.argmin(d))
+    dz = p[2] - c[i, 2]
+    return bool(d[i] < xy_tol and -0.005 <= dz <= max_height), i, float(d[i])
+
+
+def chamber_centres_world(tray_pos: np.ndarray, tray_quat_wxyz: np.ndarray, centres_body: np.ndarray) -> np.ndarray:
+    """Tray chamber centres (n, 3) from the tray's body frame to the world."""
+    w, x, y, z = np.asarray(tray_quat_wxyz, dtype=float) / np.linalg.norm(tray_quat_wxyz)
+    R = np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+    return np.asarray(centres_body, dtype=float) @ R.T + np.asarray(tray_pos, dtype=float)

@@ -1,0 +1,910 @@
+"""Episode loop of the tasks: perception -> Eq. 7 mapping -> KMP reference -> arm IK and hand
+synergy command with tactile regulation (Eq. 11) in a headless MuJoCo simulation.
+
+Rates: physics at ``1 / sim.timestep`` (1-2 kHz), control at ``sim.control_rate`` (>= 500 Hz):
+every control step reads the fingertip sensors, advances the phase machine, runs one damped
+least-squares IK step of the arm on its *commanded* posture (the Panda's position servos track
+it), and writes the hand's joint targets ``theta = clip(theta_0 + E e)`` with
+``e = e_kmp(tau) + de * s / rate`` (the KMP reference plus the regulator's squeeze ``s`` along the
+synergy closing direction). A non-finite state (NaN, diverging simulation) ends the episode as a
+failed run with the reason ``unstable simulation``; so does running past ``sim.max_duration``.
+
+`run_trials` runs N episodes (optionally randomised) in parallel with joblib; the joblib
+backend is whatever ``joblib.parallel_config`` selects (``loky`` processes by default; a Dask or
+Ray cluster with ``joblib.parallel_config(backend="dask")`` / ``"ray"`` after registering it; see
+docs/tasks.md). Success rates come with a Wilson score interval.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ks_cli.config import HandConfig
+from ks_cli.control.grasp import (
+    GripRegulator,
+    RegulatorConfig,
+    friction_margin,
+    grasp_matrix,
+    object_wrench,
+    squeeze_for_wrench,
+)
+from ks_cli.control.ik import axis_angle_mat, dls_step, mat_to_quat, pose_error, quat_to_mat, slerp_quat
+from ks_cli.control.mapping import (
+    FINGER_ORDER,
+    GraspMapping,
+    default_fingertips,
+    default_pad_normals,
+    manipulation_via_points,
+    map_grasp,
+    posture,
+)
+from ks_cli.errors import KsError
+from ks_cli.sim import tasks as T
+from ks_cli.sim.task_config import TaskConfig
+
+MIN_JERK_EPS = 1e-9
+
+
+# ------------------------------------------------------------------------------ reference
+@dataclass
+class SynergyReference:
+    """What the controller needs from a synergy model for one object.
+
+    Attributes
+    ----------
+    joints : hand joint names of the model (must equal the hand's).
+    E : (J, k) synergy matrix; theta0 : (J,) nominal posture.
+    t : (N,) normalised reference times in [0, 1]; mu : (N, k); sigma : (N, k, k) (GMR).
+    tau_grasp : normalised time at which the grasp closes (end of the grasp phase).
+    tau_pre : normalised time of the pre-grasp (start of the grasp closure).
+    e_grasp : (k,) the demonstrated grasp end-point (the mapping's prior).
+    kmp_params : keyword arguments of `ks_cli.learning.kmp.KMP`.
+    label : the object class the reference was learnt for.
+    """
+
+    joints: tuple[str, ...]
+    E: np.ndarray
+    theta0: np.ndarray
+    t: np.ndarray
+    mu: np.ndarray
+    sigma: np.ndarray
+    tau_pre: float
+    tau_grasp: float
+    e_grasp: np.ndarray
+    kmp_params: dict[str, Any] = field(default_factory=dict)
+    label: str = ""
+
+    @property
+    def k(self) -> int:
+        return int(self.E.shape[1])
+
+
+def check_reference(ref: SynergyReference, hand: HandConfig, source: str = "model") -> None:
+    """A model learnt on another hand (joint count or names) is a `KsError`."""
+    if tuple(ref.joints) != tuple(hand.joints):
+        raise KsError(f"synergy model is for the joints {list(ref.joints)} ({len(ref.joints)} joints), "
+                      f"but the hand has {list(hand.joints)} ({hand.n_joints} joints)", source)
+    if ref.E.shape[0] != hand.n_joints:
+        raise KsError(f"synergy matrix has {ref.E.shape[0]} rows for a {hand.n_joints}-joint hand", source)
+
+
+def reference_from_model(model: Any, label: str, source: str = "model") -> SynergyReference:
+    """The `SynergyReference` of object class ``label`` from a `ks_cli.learning.model.SynergyModel`
+    (the pooled ``shared`` reference when the model has no demonstrations of that class)."""
+    k = int(model.n_synergies)
+    name = label if label in model.references else None
+    r = model.reference(name)
+    mu = np.asarray(r.mu, dtype=float)[:, :k]
+    sigma = np.asarray(r.sigma, dtype=float)[:, :k, :k]
+    ph = dict(r.phases)
+    tau_pre, tau_g = ph.get("grasp", (0.25, 0.5))
+    return SynergyReference(joints=tuple(model.joints), E=np.asarray(model.synergies.matrix_, dtype=float),
+                            theta0=np.asarray(model.synergies.nominal_, dtype=float), t=np.asarray(r.t, dtype=float),
+                            mu=mu, sigma=sigma, tau_pre=float(tau_pre), tau_grasp=float(tau_g),
+                            e_grasp=np.asarray(r.e_g, dtype=float)[:k], label=str(r.name))
+
+
+class SynergyPlan:
+    """KMP over the synergy reference with the task's via-points (pre-grasp, grasp, manipulation).
+
+    ``mean(tau)`` / ``std(tau)`` give the adapted reference e(tau) and its standard deviation.
+    """
+
+    def __init__(self, ref: SynergyReference, via_t: np.ndarray, via_e: np.ndarray, via_var: float = 1e-6,
+                 grid: int = 201) -> None:
+        from ks_cli.learning.kmp import KMP
+
+        params = {"kernel": "gaussian", "length_scale": 0.08, "lam": 1.0, "lam_cov": 1.0}
+        params.update(ref.kmp_params)
+        params["with_velocity"] = False
+        self.kmp = KMP(**params).fit(ref.t, ref.mu, ref.sigma)
+        k = ref.k
+        sig = np.repeat((via_var * np.eye(k))[None], len(via_t), axis=0)
+        self.kmp.add_via_points(np.asarray(via_t, dtype=float), np.asarray(via_e, dtype=float), sig)
+        self.grid = np.linspace(0.0, 1.0, grid)
+        mean, cov = self.kmp.predict(self.grid, return_cov=True)
+        self._mean = mean
+        self._std = np.sqrt(np.maximum(np.einsum("nii->ni", cov), 0.0))
+
+    def mean(self, tau: float) -> np.ndarray:
+        tau = min(max(tau, 0.0), 1.0)
+        return np.array([np.interp(tau, self.grid, self._mean[:, j]) for j in range(self._mean.shape[1])])
+
+    def std(self, tau: float) -> np.ndarray:
+        tau = min(max(tau, 0.0), 1.0)
+        return np.array([np.interp(tau, self.grid, self._std[:, j]) for j in range(self._std.shape[1])])
+
+
+# ------------------------------------------------------------------------------ episode data
+@dataclass
+class EpisodeOptions:
+    """Switches of one episode."""
+
+    tactile: bool = True          # False: open loop (fixed grasp synergy, no regulation)
+    perception: bool = True       # False: ground-truth object poses
+    randomize: bool = False
+    seed: int = 0
+    log_rate: float = 100.0       # Hz of the recorded time series
+    noise_scale: float = 1.0      # multiplies the tactile and depth noise
+
+
+@dataclass
+class EpisodeResult:
+    """Outcome of one episode."""
+
+    success: bool
+    reason: str
+    metrics: dict[str, Any]
+    series: dict[str, np.ndarray]
+    perception: dict[str, Any]
+    wall_time: float
+    sim_time: float
+
+    @property
+    def real_time_factor(self) -> float:
+        return self.sim_time / max(self.wall_time, 1e-9)
+
+
+class _Fail(Exception):
+    """Ends an episode early with a reason."""
+
+
+def min_jerk(u: float) -> float:
+    """Minimum-jerk time scaling s(u) = 10u^3 - 15u^4 + 6u^5 on [0, 1]."""
+    u = min(max(u, 0.0), 1.0)
+    return u * u * u * (10.0 + u * (-15.0 + 6.0 * u))
+
+
+@dataclass
+class _Move:
+    """A palm motion from (p0, q0) to (p1, q1) (quaternions w-first) over ``duration`` seconds,
+    optionally rotating about a world pivot (the held object's centre)."""
+
+    p0: np.ndarray
+    q0: np.ndarray
+    p1: np.ndarray
+    q1: np.ndarray
+    duration: float
+
+    def at(self, t: float) -> tuple[np.ndarray, np.ndarray, float]:
+        u = t / max(self.duration, MIN_JERK_EPS)
+        s = min_jerk(u)
+        return self.p0 + s * (self.p1 - self.p0), quat_to_mat(slerp_quat(self.q0, self.q1, s)), u
+
+
+def _rotate_about(p_palm: np.ndarray, R_palm: np.ndarray, pivot: np.ndarray, Rz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Palm pose after rotating the whole hand by Rz about a world pivot point."""
+    return pivot + Rz @ (p_palm - pivot), Rz @ R_palm
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion (95 % by default)."""
+    if n == 0:
+        return 0.0, 1.0
+    p = successes / n
+    den = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+# ------------------------------------------------------------------------------ the episode
+class Episode:
+    """One simulated run of a task (build with the config, run with `run`)."""
+
+    def __init__(self, cfg: TaskConfig, hand: HandConfig, ref: SynergyReference, classifier: Any = None,
+                 options: EpisodeOptions | None = None) -> None:
+        import mujoco
+
+        from ks_cli.control.kinematics import hand_geometry
+        from ks_cli.sim.robot import RobotHandles, robot_fragment, robot_layout
+        from ks_cli.sim.tactile import TactileArray
+        from ks_cli.sim.world import TABLE_HEIGHT, build_world_xml
+
+        check_reference(ref, hand)
+        self.cfg, self.hand, self.ref, self.classifier = cfg, hand, ref, classifier
+        self.opt = options or EpisodeOptions()
+        self.rng = np.random.default_rng(self.opt.seed)
+        self.layout = T.random_layout(cfg, self.rng) if self.opt.randomize else T.nominal_layout(cfg)
+        self.noise_scale = self.opt.noise_scale
+        if self.opt.randomize:
+            self.noise_scale *= 1.0 + self.rng.uniform(0.0, cfg.randomize.noise_scale)
+        self.mech = _mechanics_for(cfg, self.layout)
+        self.placements = T.scene_placements(cfg, self.layout, self.mech.body_xml if self.mech else None)
+        self.base = np.array([0.0, 0.0, TABLE_HEIGHT])
+        frags = [robot_fragment(hand, base_pos=tuple(self.base))]
+        if self.mech is not None and self.mech.fragment is not None:
+            frags.append(self.mech.fragment)
+        xml = build_world_xml(self.placements, frags, timestep=cfg.sim.timestep)
+        try:
+            self.model = mujoco.MjModel.from_xml_string(xml)
+        except ValueError as exc:  # a config that yields an invalid model
+            raise KsError(f"cannot build the simulation model ({exc})", cfg.source) from None
+        self.data = mujoco.MjData(self.model)
+        self.h = RobotHandles(self.model, robot_layout(hand))
+        self.geom = hand_geometry(hand)
+        self.tactile = TactileArray.from_hand(
+            self.model, self.h.pad_geoms, hand, seed=int(self.rng.integers(2 ** 31)),
+            rate_hz=cfg.tactile.sample_rate, latency_s=cfg.tactile.latency,
+            noise_std_n=cfg.tactile.noise_std * self.noise_scale)
+        self.obj_body = self.model.body(cfg.object.kind).id
+        self.grasp_idx = np.array([FINGER_ORDER.index(f) for f in cfg.grasp.fingers])
+        self.spec = T.object_spec(cfg, self.layout.mass, self.layout.friction)
+        self.target_spec = T.CATALOGUE[cfg.target.kind]
+        self.n_sub = max(1, int(round(1.0 / (cfg.sim.control_rate * cfg.sim.timestep))))
+        self.dt_c = self.n_sub * cfg.sim.timestep
+        from ks_cli.control.kinematics import PANDA_HOME, PANDA_LOWER, PANDA_UPPER
+
+        self.q_home = PANDA_HOME.copy()
+        self.q_lower, self.q_upper = PANDA_LOWER, PANDA_UPPER
+
+    # ---------------------------------------------------------------- kinematics of commands
+    def _palm_fk(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        from ks_cli.control.kinematics import panda_fk, panda_jacobian
+
+        Tf = panda_fk(q)
+        Tp = Tf @ self.geom.palm_in_flange
+        J = panda_jacobian(q, tool=self.geom.palm_in_flange[:3, 3])
+        return Tp[:3, 3] + self.base, Tp[:3, :3], J
+
+    def _ik_to(self, p: np.ndarray, R: np.ndarray, q0: np.ndarray, iters: int = 300) -> np.ndarray:
+        q = q0.copy()
+        for _ in range(iters):
+            pc, Rc, J = self._palm_fk(q)
+            err = pose_error(pc, Rc, p, R, max_pos=0.05, max_rot=0.2)
+            if np.linalg.norm(err) < 1e-5:
+                break
+            q = dls_step(J, err, q, self.q_lower, self.q_upper, damping=0.05, q_rest=self.q_home, null_gain=0.05,
+                         max_step=0.1)
+        pc, Rc, _ = self._palm_fk(q)
+        e = pose_error(pc, Rc, p, R)
+        if np.linalg.norm(e[:3]) > 0.01 or np.linalg.norm(e[3:]) > 0.05:
+            raise _Fail(f"arm cannot reach the pose at {np.round(p, 3).tolist()} (IK error "
+                        f"{np.linalg.norm(e[:3]) * 1000:.0f} mm)")
+        return q
+
+    # ---------------------------------------------------------------- perception
+    def _perceive(self) -> dict[str, Any]:
+        """Object and receptacle poses from the simulated depth camera (or ground truth)."""
+        import mujoco
+
+        truth = {"object_pos": self.data.xpos[self.obj_body].copy(),
+                 "object_yaw": self.layout.object_yaw,
+                 "target_pos": self.layout.target_pos.copy(), "target_yaw": self.layout.target_yaw}
+        if not (self.opt.perception and self.cfg.perception.enabled):
+            return {**truth, "object_width": None, "source": "ground_truth", "long_axis": _yaw_axis(truth["object_yaw"])}
+        from ks_cli.perception.pipeline import perceive
+        from ks_cli.sim.camera import DepthCamera, DepthNoise, Intrinsics, look_at
+
+        pc = self.cfg.perception
+        intr = Intrinsics().scaled(pc.width / 640.0) if pc.width != 640 else Intrinsics()
+        noise = DepthNoise() if pc.noise else DepthNoise.none()
+        if pc.noise and self.noise_scale != 1.0:
+            noise = DepthNoise(sigma0=noise.sigma0 * self.noise_scale, sigma_z2=noise.sigma_z2 * self.noise_scale,
+                               quantisation=noise.quantisation, max_incidence_deg=noise.max_incidence_deg,
+                               edge_jump=noise.edge_jump, edge_dropout=noise.edge_dropout,
+                               random_dropout=noise.random_dropout, min_range=noise.min_range,
+                               max_range=noise.max_range)
+        cam = DepthCamera(self.model, intr, look_at(pc.camera_position, pc.camera_target), noise,
+                          seed=int(self.rng.integers(2 ** 31)))
+        mujoco.mj_forward(self.model, self.data)
+        points, _ = cam.capture(self.data)
+        result = perceive(points, classifier=self.classifier, seed=int(self.opt.seed) % (2 ** 31))
+        objs = list(result.objects)
+        want, tgt = self.cfg.object.kind, self.cfg.target.kind
+
+        def pick(label: str, near: np.ndarray | None = None):
+            cands = [o for o in objs if o.label == label]
+            if not cands:
+                return None
+            return max(cands, key=lambda o: o.confidence)
+
+        o, t = pick(want), pick(tgt)
+        labels = sorted({ob.label for ob in objs})
+        if o is None:
+            raise _Fail(f"perception did not find the {want} (found {labels or 'no objects'})")
+        if t is None:
+            raise _Fail(f"perception did not find the {tgt} (found {labels or 'no objects'})")
+        Ro = quat_to_mat(np.asarray(o.orientation_wxyz))
+        ext = np.asarray(o.extent, dtype=float)
+        long_axis = Ro[:, int(np.argmax(ext))]
+        Rt = quat_to_mat(np.asarray(t.orientation_wxyz))
+        t_ext = np.asarray(t.extent, dtype=float)
+        t_major = Rt[:, int(np.argmax(t_ext[:2]))] if t_ext.size >= 2 else Rt[:, 0]
+        t_yaw = float(np.arctan2(t_major[1], t_major[0]))
+        # the receptacle's centroid sits on the table: use its footprint centre at its known height
+        tpos = np.array([t.centroid[0], t.centroid[1], self.layout.target_pos[2]])
+        return {"object_pos": np.asarray(o.centroid, dtype=float), "object_width": float(np.median(ext)),
+                "long_axis": long_axis, "target_pos": tpos, "target_yaw": t_yaw, "source": "camera",
+                "labels": labels, "object_confidence": float(o.confidence),
+                "object_error": float(np.linalg.norm(np.asarray(o.centroid) - truth["object_pos"])),
+                "target_error": float(np.linalg.norm(tpos[:2] - truth["target_pos"][:2]))}
+
+    # ---------------------------------------------------------------- main loop
+    def run(self) -> EpisodeResult:
+        import mujoco
+
+        t_wall = time.perf_counter()
+        m, d, h, cfg = self.model, self.data, self.h, self.cfg
+        h.set_arm_q(d, self.q_home)
+        hand0 = np.clip(self.ref.theta0, self.hand.lower, self.hand.upper)
+        h.set_hand_theta(d, hand0)
+        mujoco.mj_forward(m, d)
+        log: dict[str, list] = {k: [] for k in (
+            "t", "phase", "arm_q", "hand_q", "hand_cmd", "synergy", "synergy_ref", "synergy_ref_std",
+            "fingertip_force", "friction_margin", "force_target", "squeeze", "object_pos", "object_quat", "poured")}
+        self._log = log
+        self._next_log = 0.0
+        self.phase = "perceive"
+        self.metrics: dict[str, Any] = {}
+        self._peak_true = 0.0
+        self._broken = False
+        self._dropped = False
+        self._slip_events = 0
+        self._slipping = False
+        self._held_forces: list[np.ndarray] = []
+        self._margins: list[float] = []
+        perception: dict[str, Any] = {}
+        reason = ""
+        success = False
+        try:
+            # settle
+            self.q_cmd = self.q_home.copy()
+            self.e_cmd = np.zeros(self.ref.k)
+            self.theta_cmd = hand0.copy()
+            self.s = 0.0
+            self._run_for(cfg.sim.settle_time, hold=True)
+            perception = self._perceive()
+            self._plan(perception)
+            success, reason = self._execute()
+        except _Fail as exc:
+            reason = str(exc)
+            success = False
+        series = {k: np.asarray(v, dtype=float) for k, v in log.items()}
+        self.metrics.update(self._summary_metrics())
+        self.metrics["success"] = bool(success)
+        self.metrics["reason"] = reason
+        if perception:
+            for k in ("object_error", "target_error", "object_confidence"):
+                if k in perception:
+                    self.metrics[f"perception_{k}"] = perception[k]
+        wall = time.perf_counter() - t_wall
+        self.metrics["sim_time"] = float(d.time)
+        self.metrics["wall_time"] = wall
+        self.metrics["real_time_factor"] = float(d.time) / max(wall, 1e-9)
+        pinfo = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in perception.items()}
+        return EpisodeResult(success=bool(success), reason=reason, metrics=self.metrics, series=series,
+                             perception=pinfo, wall_time=wall, sim_time=float(d.time))
+
+    # ---------------------------------------------------------------- planning
+    def _plan(self, per: dict[str, Any]) -> None:
+        cfg, hand, ref = self.cfg, self.hand, self.ref
+        style = T.GRASP_STYLE[cfg.task]
+        prior_w = 2.0 * float(np.sort(self.spec.half_extents)[1])
+        width = per.get("object_width")
+        if width is None or not (0.7 * prior_w <= width <= 1.3 * prior_w):
+            width = prior_w   # implausible size from one depth view: use the class's shape prior
+        self.width_used = float(width)
+        self.mapping: GraspMapping = map_grasp(width, ref.E, ref.theta0, hand.lower, hand.upper,
+                                               default_fingertips(hand), pad_normals=default_pad_normals(hand),
+                                               fingers=cfg.grasp.fingers, e_prior=ref.e_grasp)
+        mp = self.mapping
+        clearance = 0.025 if style == "top" else 0.03
+        self.e_open = mp.squeeze(-clearance)
+        e_m = manipulation_via_points(mp, cfg.manipulation.kind, np.asarray(cfg.manipulation.synergy_delta))
+        self.e_manip = e_m
+        via_t = np.array([ref.tau_pre, ref.tau_grasp, 1.0])
+        via_e = np.vstack([self.e_open, mp.e_grasp, e_m])
+        self.plan = SynergyPlan(ref, via_t, via_e)
+        # grasp frame
+        tips = mp.fingertips
+        others = [FINGER_ORDER.index(f) for f in cfg.grasp.fingers if f != "thumb"]
+        u_p = tips[others].mean(axis=0) - tips[0]
+        n_p = np.array([0.0, 0.0, 1.0])
+        obj = np.asarray(per["object_pos"], dtype=float).copy()
+        if style == "top":
+            obj[2] += cfg.grasp.grasp_height
+        else:
+            obj[2] += cfg.grasp.grasp_height
+        self.obj_est = obj
+        u_w, n_w = T.grasp_axes(style, obj, per.get("long_axis"))
+        # of the two opposite opposition axes, take the one nearer to the home wrist orientation
+        _, R_home, _ = self._palm_fk(self.q_home)
+        best = None
+        for sgn in (1.0, -1.0):
+            R = T.grasp_rotation(u_p, n_p, sgn * u_w, n_w)
+            ang = np.arccos(np.clip((np.trace(R_home.T @ R) - 1) / 2, -1, 1))
+            if best is None or ang < best[0]:
+                best = (ang, R)
+        self.R_grasp = best[1]
+        self.p_grasp = obj - self.R_grasp @ mp.center_palm
+        approach_dir = n_w if style == "top" else -n_w   # top: from above; side: from the palm side
+        self.approach_dir = approach_dir
+        self.p_pre = self.p_grasp - approach_dir * cfg.motion.approach_height if style == "top" else \
+            self.p_grasp - n_w * (-1.0) * 0.0 - u_w * cfg.motion.approach_height
+        # receptacle
+        per_t = np.asarray(per["target_pos"], dtype=float)
+        if cfg.task == "egg":
+            chambers = T.chamber_centres_world(per_t, float(per["target_yaw"]), self.target_spec)
+            i = int(np.argmin(np.linalg.norm(chambers[:, :2] - obj[:2], axis=1)))
+            self.place_xy = chambers[i, :2]
+            self.rim_z = T.tray_rim_height(per_t, self.target_spec)
+        else:
+            self.place_xy = per_t[:2]
+            self.rim_z = T.tray_rim_height(per_t, self.target_spec)
+        self.target_est = per_t
+        self.target_yaw_est = float(per["target_yaw"])
+        # check that every key pose is reachable before moving
+        self.q_pre = self._ik_to(self.p_pre, self.R_grasp, self.q_home)
+        self.q_grasp = self._ik_to(self.p_grasp, self.R_grasp, self.q_pre)
+
+    # ---------------------------------------------------------------- execution
+    def _execute(self) -> tuple[bool, str]:
+        cfg = self.cfg
+        mo = cfg.motion
+        style = T.GRASP_STYLE[cfg.task]
+        p0, R0, _ = self._palm_fk(self.q_cmd)
+        ref = self.ref
+        # approach: to the pre-grasp, hand opening along the reference
+        self._move("approach", p0, R0, self.p_pre, self.R_grasp, tau=(0.0, ref.tau_pre))
+        self._move("descend", self.p_pre, self.R_grasp, self.p_grasp, self.R_grasp, tau=(ref.tau_pre, ref.tau_pre),
+                   speed=mo.speed * 0.5)
+        self._grasp()
+        # lift
+        up = np.array([0.0, 0.0, 1.0])
+        p_lift = self.p_grasp + up * mo.lift_height
+        self._move("lift", self.p_grasp, self.R_grasp, p_lift, self.R_grasp, held=True, speed=mo.speed * 0.6)
+        # carry: object above the receptacle at carry height
+        obj_off = self.obj_est - self.p_grasp          # object centre relative to the palm (world)
+        table = self.layout.object_pos[2] - self.spec.half_height
+        if cfg.task == "egg":
+            yaw_goal = self._egg_yaw_goal()
+            Rz_align = axis_angle_mat([0, 0, 1], yaw_goal)
+        else:
+            Rz_align = np.eye(3)
+        carry_obj = np.array([self.place_xy[0], self.place_xy[1], table + mo.carry_height])
+        if cfg.task == "ketchup":
+            carry_obj = np.array([self.place_xy[0], self.place_xy[1] - 0.02, table + mo.carry_height])
+        p_carry = carry_obj - obj_off
+        self._move("carry", p_lift, self.R_grasp, p_carry, self.R_grasp, held=True)
+        # manipulate
+        p_m, R_m = p_carry, self.R_grasp
+        if cfg.task == "egg":
+            p_m, R_m = _rotate_about(p_carry, self.R_grasp, carry_obj, Rz_align)
+            self._move("manipulate", p_carry, self.R_grasp, p_m, R_m, held=True, tau=(ref.tau_grasp, 1.0),
+                       duration=max(cfg.manipulation.duration, 0.2))
+        elif cfg.task == "ketchup":
+            p_m, R_m = self._pour(p_carry, carry_obj)
+        else:
+            self._run_phase_hold("manipulate", max(cfg.manipulation.duration, 0.05))
+        # place
+        if cfg.task == "egg":
+            obj_now = carry_obj
+            place_obj = np.array([self.place_xy[0], self.place_xy[1], self.rim_z + self.spec.half_extents[1]
+                                  + mo.place_height])
+        elif cfg.task == "grape":
+            obj_now = carry_obj
+            place_obj = np.array([self.place_xy[0], self.place_xy[1], self.rim_z + mo.place_height])
+        else:
+            obj_now = carry_obj
+            place_obj = np.array([self.layout.object_pos[0], self.layout.object_pos[1],
+                                  self.layout.object_pos[2] + 0.004]) if False else \
+                np.array([self.place_xy[0], self.place_xy[1] - 0.02, table + mo.carry_height])
+        p_place = p_m + (place_obj - obj_now)
+        self._move("place", p_m, R_m, p_place, R_m, held=True, speed=mo.speed * 0.5)
+        self._release()
+        p_ret = p_place + np.array([0.0, 0.0, 1.0]) * mo.approach_height
+        if style == "side":
+            p_ret = p_place - (self.R_grasp @ np.array([0.0, 0.0, 1.0])) * 0.06 + np.array([0, 0, 0.05])
+        self._move("retreat", p_place, R_m, p_ret, R_m, speed=mo.speed)
+        self._run_phase_hold("done", 0.5 if cfg.task != "ketchup" else 0.2, hold_hand=True)
+        return self._evaluate()
+
+    def _egg_yaw_goal(self) -> float:
+        """Yaw (rad) that turns the egg's long axis onto the nearest chamber diagonal, plus the
+        config's extra clockwise alignment."""
+        long_axis = getattr(self, "_long_axis_at_grasp", None)
+        la_yaw = self.layout.object_yaw if long_axis is None else float(np.arctan2(long_axis[1], long_axis[0]))
+        diag = self.target_yaw_est + np.deg2rad(45.0) + np.arange(4) * np.pi / 2
+        dif = (diag - la_yaw + np.pi) % (2 * np.pi) - np.pi
+        return float(dif[int(np.argmin(np.abs(dif)))])
+
+    def _pour(self, p_carry: np.ndarray, carry_obj: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Invert the bottle about the horizontal axis across the palm, squeeze, turn it back."""
+        cfg = self.cfg
+        axis = self.R_grasp @ np.array([0.0, 0.0, 1.0])       # palm normal (horizontal)
+        ang = np.deg2rad(cfg.manipulation.rotate_deg)
+        Rz = axis_angle_mat(axis, ang)
+        p_inv, R_inv = _rotate_about(p_carry, self.R_grasp, carry_obj, Rz)
+        self._move("manipulate", p_carry, self.R_grasp, p_inv, R_inv, held=True, duration=1.5)
+        self._squeeze_pour(p_inv, R_inv)
+        self._move("manipulate", p_inv, R_inv, p_carry, self.R_grasp, held=True, duration=1.5)
+        return p_carry, self.R_grasp
+
+    def _squeeze_pour(self, p: np.ndarray, R: np.ndarray) -> None:
+        """Ketchup: squeeze along the synergy until the poured amount is in range (tactile) or for a
+        fixed squeeze (open loop)."""
+        cfg = self.cfg
+        man = cfg.manipulation
+        goal = 0.5 * (man.target_min + man.target_max)
+        t_end = self.data.time + man.duration
+        self._mode = "pour"
+        while self.data.time < t_end:
+            poured = self.mech.poured(self.model, self.data) if self.mech else 0.0
+            if self.opt.tactile and poured >= goal:
+                break
+            self._control_step("manipulate", p, R, tau=1.0, held=True)
+        self._mode = "hold"
+
+    # ---------------------------------------------------------------- phase helpers
+    def _move(self, phase: str, p0, R0, p1, R1, *, tau: tuple[float, float] | None = None, held: bool = False,
+              speed: float | None = None, duration: float | None = None) -> None:
+        speed = speed or self.cfg.motion.speed
+        dist = float(np.linalg.norm(np.asarray(p1) - np.asarray(p0)))
+        ang = float(np.arccos(np.clip((np.trace(np.asarray(R0).T @ np.asarray(R1)) - 1) / 2, -1, 1)))
+        dur = duration if duration is not None else max(1.875 * dist / speed, ang / 1.2, 0.3)
+        mv = _Move(np.asarray(p0, float), mat_to_quat(R0), np.asarray(p1, float), mat_to_quat(R1), dur)
+        t0 = self.data.time
+        while True:
+            t = self.data.time - t0
+            p, R, u = mv.at(t)
+            ta = None if tau is None else tau[0] + min(u, 1.0) * (tau[1] - tau[0])
+            self._control_step(phase, p, R, tau=ta, held=held, accel=self._accel(mv, t))
+            if u >= 1.0 and t >= dur + 0.1:
+                break
+
+    def _accel(self, mv: _Move, t: float) -> np.ndarray:
+        """Commanded Cartesian acceleration of a min-jerk move (m/s^2)."""
+        T_ = max(mv.duration, MIN_JERK_EPS)
+        u = min(max(t / T_, 0.0), 1.0)
+        sdd = (60 * u - 180 * u * u + 120 * u ** 3) / (T_ * T_)
+        return sdd * (mv.p1 - mv.p0)
+
+    def _run_for(self, duration: float, hold: bool = False) -> None:
+        import mujoco
+
+        n = int(round(duration / self.cfg.sim.timestep))
+        self.h.set_arm_ctrl(self.data, self.q_cmd)
+        self.h.set_hand_ctrl(self.data, self.theta_cmd)
+        for _ in range(n):
+            mujoco.mj_step(self.model, self.data)
+        self._check_state()
+
+    def _run_phase_hold(self, phase: str, duration: float, hold_hand: bool = False) -> None:
+        p, R, _ = self._palm_fk(self.q_cmd)
+        t_end = self.data.time + duration
+        held = phase not in ("done", "retreat", "release")
+        while self.data.time < t_end:
+            self._control_step(phase, p, R, tau=None, held=held)
+
+    def _grasp(self) -> None:
+        """Close the hand along the reference to e_g, then squeeze (regulated or fixed)."""
+        cfg, ref = self.cfg, self.ref
+        g = cfg.grasp
+        t0 = self.data.time
+        p, R = self.p_grasp, self.R_grasp
+        self.regulator = GripRegulator(RegulatorConfig(
+            force_min=g.force_min, force_max=g.force_max, force_limit=cfg.object.force_limit, safety=g.safety,
+            margin_target=g.margin_target, gain=g.gain, max_rate=0.05), mu=cfg.object.friction)
+        while self.data.time - t0 < g.close_time:
+            u = (self.data.time - t0) / g.close_time
+            self._control_step("grasp", p, R, tau=ref.tau_pre + min_jerk(u) * (ref.tau_grasp - ref.tau_pre))
+        # squeeze: open loop ramps to the fixed squeeze; closed loop regulates until the grip holds
+        t1 = self.data.time
+        settled = 0.0
+        self._mode = "grip"
+        while True:
+            t = self.data.time - t1
+            if not self.opt.tactile:
+                self.s = g.open_loop_squeeze * min_jerk(t / 0.3)
+                if t > 0.5:
+                    break
+            else:
+                f = self.reading[self.grasp_idx, 0]
+                settled = settled + self.dt_c if np.all(f > 0.9 * g.force_min) else 0.0
+                if settled > 0.15 or t > 2.0:
+                    break
+            self._control_step("grasp", p, R, tau=ref.tau_grasp)
+        self._mode = "hold"
+        # the object's pose relative to the palm at the grasp (for drop detection)
+        from ks_cli.control.ik import quat_to_mat as _q2m
+
+        pos = self.data.xpos[self.obj_body]
+        Rp = self.data.site_xmat[self.h.palm_site].reshape(3, 3)
+        self.obj_in_palm = Rp.T @ (pos - self.data.site_xpos[self.h.palm_site])
+        Ro = _q2m(self.data.xquat[self.obj_body])
+        self._long_axis_at_grasp = Ro[:, int(np.argmax(self.spec.half_extents))]
+
+    def _release(self) -> None:
+        t0 = self.data.time
+        p, R, _ = self._palm_fk(self.q_cmd)
+        self._mode = "release"
+        e_hold = self.e_cmd.copy()
+        s0 = self.s
+        while self.data.time - t0 < 0.5:
+            u = min_jerk((self.data.time - t0) / 0.4)
+            self.s = s0 * (1 - u)
+            self._release_e = e_hold + u * (self.e_open - e_hold)
+            self._control_step("release", p, R, tau=None)
+        self._mode = "open"
+
+    # ---------------------------------------------------------------- one control step
+    def _control_step(self, phase: str, p_t: np.ndarray, R_t: np.ndarray, *, tau: float | None,
+                      held: bool = False, accel: np.ndarray | None = None) -> None:
+        import mujoco
+
+        m, d, h, cfg = self.model, self.data, self.h, self.cfg
+        self.phase = phase
+        # arm: one DLS step on the commanded posture
+        pc, Rc, J = self._palm_fk(self.q_cmd)
+        err = pose_error(pc, Rc, p_t, R_t, max_pos=0.02, max_rot=0.1)
+        self.q_cmd = dls_step(J, err, self.q_cmd, self.q_lower, self.q_upper, damping=0.02, max_step=0.05)
+        # sensors
+        self.reading = self.tactile.update(m, d)
+        rd = self.reading
+        # hand: synergy reference + squeeze
+        mode = getattr(self, "_mode", "open")
+        if tau is not None:
+            self.tau = tau
+        tau_now = getattr(self, "tau", 0.0)
+        e_ref = self.plan.mean(tau_now)
+        if mode == "release":
+            e_base = self._release_e
+        elif mode == "open":
+            e_base = self.e_open
+        else:
+            e_base = e_ref
+        if self.opt.tactile and mode in ("grip", "hold", "pour"):
+            f_w = 0.0
+            if held and mode != "grip":
+                f_w = self._wrench_need(accel)
+            if mode == "pour":
+                f_w = max(f_w, self._pour_force_target())
+            self.s = self.regulator.update(rd[self.grasp_idx], self.dt_c, f_wrench=f_w)
+            self.s = float(np.clip(self.s, -0.01, 0.03))
+        elif not self.opt.tactile and mode == "pour":
+            # open loop: the fixed squeeze synergy of the pour via-point
+            self.s = self.cfg.grasp.open_loop_squeeze + self._pour_open_loop_extra()
+        if mode in ("grip", "hold", "pour", "release"):
+            e = e_base + self.mapping.squeeze_direction * (self.s / max(self.mapping.aperture_rate, 1e-9))
+        else:
+            e = e_base
+        self.e_cmd = e
+        self.theta_cmd = posture(e, self.ref.E, self.ref.theta0, self.hand.lower, self.hand.upper)
+        h.set_arm_ctrl(d, self.q_cmd)
+        h.set_hand_ctrl(d, self.theta_cmd)
+        for _ in range(self.n_sub):
+            mujoco.mj_step(m, d)
+            if self.mech is not None:
+                self.mech.step(m, d)
+        self._check_state()
+        self._monitor(phase, held)
+        if d.time >= self._next_log:
+            self._record(phase, e_ref, tau_now)
+            self._next_log += 1.0 / self.opt.log_rate
+        if d.time > cfg.sim.max_duration:
+            raise _Fail(f"episode exceeded max_duration {cfg.sim.max_duration:g} s")
+
+    def _wrench_need(self, accel: np.ndarray | None) -> float:
+        """Normal force per contact (N) that the object's weight and inertia need (pinv(G) w)."""
+        pads = self.data.site_xpos[self.h.pad_sites[self.grasp_idx]]
+        obj = self.data.xpos[self.obj_body]
+        G = grasp_matrix(pads, obj)
+        w = object_wrench(self.cfg.object.mass, accel)
+        normals = obj - pads
+        return squeeze_for_wrench(G, w, normals, self.cfg.object.friction, self.cfg.grasp.margin_target)
+
+    def _pour_force_target(self) -> float:
+        return self.mech.squeeze_force_target if self.mech else 0.0
+
+    def _pour_open_loop_extra(self) -> float:
+        return self.mech.open_loop_squeeze if self.mech else 0.0
+
+    def _check_state(self) -> None:
+        d = self.data
+        if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))) or np.max(np.abs(d.qvel)) > 1e4:
+            raise _Fail(f"unstable simulation (non-finite or diverging state at t = {d.time:.3f} s)")
+
+    def _monitor(self, phase: str, held: bool) -> None:
+        """Breakage, drops, slip events and friction margins."""
+        from ks_cli.sim.tactile import pad_contact_forces, world_to_pad
+
+        d = self.data
+        f_world, _, n = pad_contact_forces(self.model, d, self.h.pad_geoms)
+        true = world_to_pad(d, self.h.pad_geoms, f_world)
+        peak = float(np.max(np.abs(true[:, 0])))
+        self._peak_true = max(self._peak_true, peak)
+        if self.mech is not None and self.mech.contact_peak is not None:
+            peak = max(peak, self.mech.contact_peak(self.model, d))
+        if peak > self.cfg.object.force_limit and not self._broken:
+            self._broken = True
+            self.metrics["broken_at"] = float(d.time)
+            self.metrics["broken_force"] = peak
+            if self.cfg.task in ("egg", "grape"):
+                raise _Fail(f"{self.cfg.object.kind} {'crushed' if self.spec.soft else 'broken'}: contact force "
+                            f"{peak:.2f} N > limit {self.cfg.object.force_limit:g} N at t = {d.time:.2f} s")
+        if held:
+            gi = self.grasp_idx
+            mg = friction_margin(true[gi], self.layout.friction)
+            if np.any(np.isfinite(mg)):
+                self._margins.append(float(np.nanmin(mg)))
+            slipping = bool(np.any(np.nan_to_num(mg, nan=1.0) < 0.0))
+            if slipping and not self._slipping:
+                self._slip_events += 1
+            self._slipping = slipping
+            self._held_forces.append(true[gi, 0].copy())
+            palm_p = d.site_xpos[self.h.palm_site]
+            Rp = d.site_xmat[self.h.palm_site].reshape(3, 3)
+            rel = Rp.T @ (d.xpos[self.obj_body] - palm_p)
+            if hasattr(self, "obj_in_palm") and np.linalg.norm(rel - self.obj_in_palm) > self.cfg.success.drop_height:
+                self._dropped = True
+                raise _Fail(f"{self.cfg.object.kind} dropped during '{phase}' at t = {d.time:.2f} s "
+                            f"(moved {np.linalg.norm(rel - self.obj_in_palm) * 100:.1f} cm in the hand)")
+
+    def _record(self, phase: str, e_ref: np.ndarray, tau: float) -> None:
+        d, h, L = self.data, self.h, self._log
+        L["t"].append(d.time)
+        L["phase"].append(T.PHASES.index(phase))
+        L["arm_q"].append(h.arm_q(d))
+        L["hand_q"].append(h.hand_theta(d))
+        L["hand_cmd"].append(self.theta_cmd.copy())
+        L["synergy"].append(self.e_cmd.copy())
+        L["synergy_ref"].append(e_ref.copy())
+        L["synergy_ref_std"].append(self.plan.std(tau))
+        L["fingertip_force"].append(self.reading.copy())
+        L["friction_margin"].append(friction_margin(self.reading, self.cfg.object.friction))
+        L["force_target"].append(getattr(getattr(self, "regulator", None), "target_", 0.0))
+        L["squeeze"].append(self.s)
+        L["object_pos"].append(d.xpos[self.obj_body].copy())
+        L["object_quat"].append(d.xquat[self.obj_body].copy())
+        L["poured"].append(self.mech.poured(self.model, d) if self.mech else 0.0)
+
+    # ---------------------------------------------------------------- evaluation
+    def _summary_metrics(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"broken": self._broken, "dropped": self._dropped, "slip_events": self._slip_events,
+                               "peak_contact_force": self._peak_true}
+        if self._held_forces:
+            F = np.array(self._held_forces)
+            active = F[F > 0.05]
+            out["grip_force_peak"] = float(F.max())
+            out["grip_force_mean"] = float(active.mean()) if active.size else 0.0
+            out["grip_force_p05"] = float(np.percentile(active, 5)) if active.size else 0.0
+            out["grip_force_p95"] = float(np.percentile(active, 95)) if active.size else 0.0
+        if self._margins:
+            out["min_friction_margin"] = float(np.min(self._margins))
+        return out
+
+    def _evaluate(self) -> tuple[bool, str]:
+        d, cfg = self.data, self.cfg
+        pos = d.xpos[self.obj_body].copy()
+        self.metrics["object_final_pos"] = pos.tolist()
+        if self._broken and cfg.task in ("egg", "grape"):
+            return False, "object broken"
+        if cfg.task == "egg":
+            chambers = T.chamber_centres_world(self.layout.target_pos, self.layout.target_yaw, self.target_spec)
+            ok, dist, i = T.egg_success(pos, chambers, T.tray_rim_height(self.layout.target_pos, self.target_spec),
+                                        cfg.success.place_tolerance)
+            self.metrics["place_error"] = dist
+            self.metrics["chamber"] = i
+            if not ok:
+                return False, f"egg not in a chamber (nearest chamber centre {dist * 100:.1f} cm away, z {pos[2]:.3f} m)"
+            return True, "egg placed in a chamber"
+        if cfg.task == "grape":
+            ok, r = T.in_bowl(pos, self.layout.target_pos, self.target_spec)
+            self.metrics["place_error"] = r
+            if not ok:
+                return False, f"grape not in the bowl ({r * 100:.1f} cm from its axis, z {pos[2]:.3f} m)"
+            return True, "grape placed in the bowl"
+        poured = self.mech.poured(self.model, d) if self.mech else 0.0
+        self.metrics["poured_g"] = poured
+        man = cfg.manipulation
+        if not (man.target_min <= poured <= man.target_max):
+            return False, f"poured {poured:.1f} g, outside the target {man.target_min:g}-{man.target_max:g} g"
+        return True, f"poured {poured:.1f} g"
+
+
+def _yaw_axis(yaw: float) -> np.ndarray:
+    return np.array([np.cos(yaw), np.sin(yaw), 0.0])
+
+
+# ------------------------------------------------------------------------------ mechanisms
+class _Mechanism:
+    """Task-specific mechanism (the ketchup bottle's squeeze and pour)."""
+
+    body_xml: str | None = None
+    fragment: Any = None
+    squeeze_force_target: float = 0.0
+    open_loop_squeeze: float = 0.0
+    contact_peak = None
+
+    def step(self, model: Any, data: Any) -> None:
+        return None
+
+    def poured(self, model: Any, data: Any) -> float:
+        return 0.0
+
+
+def _mechanics_for(cfg: TaskConfig, layout: T.SceneLayout) -> _Mechanism | None:
+    if cfg.task != "ketchup":
+        return None
+    from ks_cli.sim.ketchup import KetchupMechanism
+
+    return KetchupMechanism(cfg, layout)
+
+
+# ------------------------------------------------------------------------------ trials
+def run_episode(cfg: TaskConfig, hand: HandConfig, ref: SynergyReference, classifier: Any = None,
+                options: EpisodeOptions | None = None) -> EpisodeResult:
+    """Build and run one episode."""
+    return Episode(cfg, hand, ref, classifier, options).run()
+
+
+def _trial(cfg, hand, ref, classifier, options) -> dict[str, Any]:
+    res = run_episode(cfg, hand, ref, classifier, options)
+    out = {k: v for k, v in res.metrics.items() if isinstance(v, (int, float, bool, str, np.floating, np.integer))}
+    out["success"] = res.success
+    out["reason"] = res.reason
+    return out
+
+
+def run_trials(cfg: TaskConfig, hand: HandConfig, ref: SynergyReference, classifier: Any = None, *,
+               n: int, seed: int, tactile: bool = True, perception: bool = True, randomize: bool = True,
+               workers: int = 1) -> dict[str, Any]:
+    """N episodes (seeds ``seed + i``) through joblib; returns per-trial metrics and the summary."""
+    from joblib import Parallel, delayed
+
+    opts = [EpisodeOptions(tactile=tactile, perception=perception, randomize=randomize, seed=seed + i,
+                           log_rate=20.0) for i in range(n)]
+    rows = Parallel(n_jobs=workers)(delayed(_trial)(cfg, hand, ref, classifier, o) for o in opts)
+    keys = sorted({k for r in rows for k in r if k not in ("reason",)})
+    trials: dict[str, Any] = {"reason": [r.get("reason", "") for r in rows]}
+    for k in keys:
+        vals = [r.get(k, np.nan) for r in rows]
+        if all(isinstance(v, (bool, np.bool_)) for v in vals):
+            trials[k] = np.array(vals, dtype=bool)
+        elif all(isinstance(v, (int, float, np.floating, np.integer, bool)) for v in vals):
+            trials[k] = np.array(vals, dtype=float)
+    succ = int(np.sum(trials["success"]))
+    lo, hi = wilson_interval(succ, n)
+    summary = {"n_trials": n, "successes": succ, "success_rate": succ / n if n else 0.0, "ci95_low": lo,
+               "ci95_high": hi, "tactile": tactile, "randomize": randomize}
+    for k in ("grip_force_mean", "grip_force_peak", "min_friction_margin", "place_error", "poured_g",
+              "real_time_factor"):
+        if k in trials:
+            v = trials[k][np.isfinite(trials[k])]
+            if v.size:
+                summary[f"{k}_mean"] = float(v.mean())
+                summary[f"{k}_min"] = float(v.min())
+                summary[f"{k}_max"] = float(v.max())
+    fails: dict[str, int] = {}
+    for ok, r in zip(trials["success"], trials["reason"]):
+        if not ok:
+            key = r.split(" at t")[0].split(" (")[0]
+            fails[key] = fails.get(key, 0) + 1
+    summary["failures"] = fails
+    return {"trials": trials, "summary": summary}

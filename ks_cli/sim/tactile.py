@@ -1,0 +1,194 @@
+"""3-axis fingertip force sensing like the T40S, from MuJoCo's contact forces.
+
+MuJoCo's ``touch`` sensor is a scalar; here each pad's 3-axis force comes from
+``mujoco.mj_contactForce`` over every active contact that involves the pad geom. The contact
+force (given in the contact frame, whose first axis is the normal from geom1 to geom2, and acting
+on geom2) is turned into the force **the pad exerts on what it touches**, in world coordinates,
+summed over the pad's contacts, and expressed in the pad's frame (``x`` across the finger, ``y``
+along the distal phalanx, ``z`` the pad's outward normal). A reading is ordered
+
+    ``[normal, tangential_1, tangential_2] = [F . z_pad, F . x_pad, F . y_pad]``  (N)
+
+so the normal component is positive when the pad presses on an object and the three components
+are one vector: the contact force the object receives (what the grasp matrix of Eq. 11 needs;
+the friction cone is ``hypot(t1, t2) <= mu * normal``).
+
+The sensor model (`TactileArray.update`): the true force is pushed into a ring buffer every call;
+at the sensor rate (``rate_hz``) a new sample is taken of the true force ``latency_s`` ago, plus
+Gaussian noise (``noise_std_n`` per axis), clipped to ``+-range_n``, and held until the next sample
+(sample and hold).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from typing import Any
+
+import numpy as np
+
+from ks_cli.config import HandConfig
+from ks_cli.errors import KsError
+
+
+def pad_contact_forces(model: Any, data: Any, pad_geoms: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Contact force each pad exerts, summed over its contacts (no sensor model).
+
+    Parameters
+    ----------
+    model, data : mujoco.MjModel, mujoco.MjData (after ``mj_step`` / ``mj_forward``).
+    pad_geoms : int array, shape (P,)
+        Geom ids of the pads.
+
+    Returns
+    -------
+    force_world : array, shape (P, 3)
+        Force exerted by each pad on its contacts (N), world frame.
+    point_world : array, shape (P, 3)
+        Force-weighted mean contact point (m); the pad geom's centre when not in contact.
+    n_contacts : int array, shape (P,)
+    """
+    import mujoco
+
+    pad_geoms = np.asarray(pad_geoms, dtype=int)
+    P = pad_geoms.size
+    force = np.zeros((P, 3))
+    wpoint = np.zeros((P, 3))
+    wsum = np.zeros(P)
+    count = np.zeros(P, dtype=int)
+    ncon = data.ncon
+    if ncon:
+        geom = data.contact.geom[:ncon]
+        efc = data.contact.efc_address[:ncon]
+        f6 = np.zeros(6)
+        for k, g in enumerate(pad_geoms):
+            hits = np.flatnonzero(((geom[:, 0] == g) | (geom[:, 1] == g)) & (efc >= 0))
+            for i in hits:
+                mujoco.mj_contactForce(model, data, int(i), f6)
+                frame = data.contact.frame[i].reshape(3, 3)
+                f_on_geom2 = frame.T @ f6[:3]
+                f = f_on_geom2 if geom[i, 0] == g else -f_on_geom2
+                force[k] += f
+                w = abs(f6[0])
+                wpoint[k] += w * data.contact.pos[i]
+                wsum[k] += w
+                count[k] += 1
+    point = data.geom_xpos[pad_geoms].copy()
+    ok = wsum > 0
+    point[ok] = wpoint[ok] / wsum[ok, None]
+    return force, point, count
+
+
+def world_to_pad(data: Any, pad_geoms: np.ndarray, force_world: np.ndarray) -> np.ndarray:
+    """Express world forces (P, 3) in the pad frames as ``[normal, t1, t2]`` readings (P, 3)."""
+    R = data.geom_xmat[np.asarray(pad_geoms, dtype=int)].reshape(-1, 3, 3)
+    local = np.einsum("pji,pj->pi", R, force_world)  # R^T f
+    return local[:, [2, 0, 1]]
+
+
+def pad_to_world(data: Any, pad_geoms: np.ndarray, readings: np.ndarray) -> np.ndarray:
+    """Inverse of `world_to_pad`: readings ``[normal, t1, t2]`` (P, 3) to world forces (P, 3)."""
+    R = data.geom_xmat[np.asarray(pad_geoms, dtype=int)].reshape(-1, 3, 3)
+    local = np.asarray(readings, dtype=float)[:, [1, 2, 0]]
+    return np.einsum("pij,pj->pi", R, local)
+
+
+class TactileArray:
+    """The five fingertip sensors (order of ``pad_geoms``: thumb, index, middle, ring, little).
+
+    Parameters
+    ----------
+    model : mujoco.MjModel
+    pad_geoms : int array, shape (P,)
+        Pad geom ids (`ks_cli.sim.robot.RobotHandles.pad_geoms`).
+    rate_hz : float
+        Sample rate (Hz), > 0.
+    latency_s : float
+        Delay between the physical force and the sample (s), >= 0.
+    noise_std_n : float
+        Gaussian noise per axis (N), >= 0.
+    range_n : float
+        Saturation of each axis (N), > 0.
+    seed : int or None
+        Seed of the noise generator (re-applied by `reset`).
+
+    Attributes
+    ----------
+    reading : array, shape (P, 3)
+        The held sample (N), ``[normal, t1, t2]`` per pad.
+    sample_time : float
+        Simulation time (s) of the held sample.
+    """
+
+    def __init__(self, model: Any, pad_geoms: np.ndarray, *, rate_hz: float = 500.0, latency_s: float = 0.002,
+                 noise_std_n: float = 0.02, range_n: float = 20.0, seed: int | None = 0) -> None:
+        for name, v, lo in (("rate_hz", rate_hz, 0.0), ("range_n", range_n, 0.0)):
+            if not (np.isfinite(v) and v > lo):
+                raise KsError(f"tactile {name} must be a positive number, got {v!r}")
+        for name, v in (("latency_s", latency_s), ("noise_std_n", noise_std_n)):
+            if not (np.isfinite(v) and v >= 0):
+                raise KsError(f"tactile {name} must be a non-negative number, got {v!r}")
+        self.pad_geoms = np.asarray(pad_geoms, dtype=int)
+        self.rate_hz = float(rate_hz)
+        self.latency_s = float(latency_s)
+        self.noise_std_n = float(noise_std_n)
+        self.range_n = float(range_n)
+        self.seed = seed
+        dt = float(model.opt.timestep)
+        self._maxlen = int(np.ceil(self.latency_s / dt)) + 8
+        self.reset()
+
+    @classmethod
+    def from_hand(cls, model: Any, pad_geoms: np.ndarray, hand: HandConfig, *, seed: int | None = 0,
+                  **overrides: float) -> TactileArray:
+        """Sensor parameters from ``hand.toml`` ``[tactile]`` (sample_rate, latency, noise_std,
+        range); keyword ``overrides`` (``rate_hz=...``) take precedence."""
+        t = hand.raw.get("tactile", {})
+        try:
+            kw = {
+                "rate_hz": float(t.get("sample_rate", 500.0)),
+                "latency_s": float(t.get("latency", 0.002)),
+                "noise_std_n": float(t.get("noise_std", 0.02)),
+                "range_n": float(t.get("range", 20.0)),
+            }
+        except (TypeError, ValueError):
+            raise KsError("hand config [tactile] has a non-numeric value", hand.source) from None
+        kw.update(overrides)
+        return cls(model, pad_geoms, seed=seed, **kw)
+
+    def reset(self) -> None:
+        """Clear the buffer and the held sample; re-seed the noise."""
+        self._rng = np.random.default_rng(self.seed)
+        self._buf: deque[tuple[float, np.ndarray]] = deque(maxlen=self._maxlen)
+        self._next = -np.inf
+        self.reading = np.zeros((self.pad_geoms.size, 3))
+        self.sample_time = -np.inf
+
+    def true_forces(self, model: Any, data: Any) -> np.ndarray:
+        """Noise-free, delay-free readings ``[normal, t1, t2]`` (P, 3) (N) at the current state."""
+        f, _, _ = pad_contact_forces(model, data, self.pad_geoms)
+        return world_to_pad(data, self.pad_geoms, f)
+
+    def update(self, model: Any, data: Any) -> np.ndarray:
+        """Advance the sensor to ``data.time``; call it every simulation (or control) step.
+
+        Returns
+        -------
+        reading : array, shape (P, 3)
+            The sample held now (a copy), N.
+        """
+        t = float(data.time)
+        self._buf.append((t, self.true_forces(model, data)))
+        if t + 1e-12 >= self._next:
+            target = t - self.latency_s
+            value = self._buf[0][1]
+            for tb, vb in self._buf:
+                if tb <= target + 1e-12:
+                    value = vb
+                else:
+                    break
+            noisy = value + (self._rng.normal(0.0, self.noise_std_n, value.shape) if self.noise_std_n > 0 else 0.0)
+            self.reading = np.clip(noisy, -self.range_n, self.range_n)
+            self.sample_time = t
+            period = 1.0 / self.rate_hz
+            self._next = self._next + period if np.isfinite(self._next) and self._next + period > t else t + period
+        return self.reading.copy()

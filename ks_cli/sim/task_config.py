@@ -1,0 +1,347 @@
+"""Task configurations (``pipelines/<task>.toml``) as validated, frozen dataclasses.
+
+Every key of a section is required (a typo or an omission is a `KsError` naming the file and
+the key) except the ones documented as optional; values are range-checked (a negative mass or
+``mu <= 0`` is an error, not a simulation that blows up later). Unknown keys are refused too, so
+that a misspelt option never silently falls back to a default. See ``docs/tasks.md`` for the
+meaning of every key.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ks_cli.config import PIPELINES_DIR, load_toml
+from ks_cli.errors import KsError
+
+TASKS = ("egg", "ketchup", "grape")
+FINGERS = ("thumb", "index", "middle", "ring", "little")
+
+
+class _Section:
+    """Reads one TOML table with typed, range-checked getters that name the file and key."""
+
+    def __init__(self, raw: dict[str, Any], name: str, path: str) -> None:
+        if name not in raw:
+            raise KsError(f"task config lacks the section [{name}]", path)
+        table = raw[name]
+        if not isinstance(table, dict):
+            raise KsError(f"task config [{name}] must be a table", path)
+        self.table, self.name, self.path, self.used = table, name, path, set()
+
+    def _raw(self, key: str, optional: bool = False, default: Any = None) -> Any:
+        self.used.add(key)
+        if key not in self.table:
+            if optional:
+                return default
+            raise KsError(f"task config lacks the key '{key}' in [{self.name}]", self.path)
+        return self.table[key]
+
+    def _bad(self, key: str, what: str) -> KsError:
+        return KsError(f"task config [{self.name}] '{key}' {what}", self.path)
+
+    def num(self, key: str, *, lo: float | None = None, hi: float | None = None, lo_open: bool = False,
+            optional: bool = False, default: float | None = None) -> float:
+        v = self._raw(key, optional, default)
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise self._bad(key, f"must be a number, got {v!r}")
+        v = float(v)
+        if not np.isfinite(v):
+            raise self._bad(key, "must be finite")
+        if lo is not None and (v <= lo if lo_open else v < lo):
+            raise self._bad(key, f"must be {'>' if lo_open else '>='} {lo:g}, got {v:g}")
+        if hi is not None and v > hi:
+            raise self._bad(key, f"must be <= {hi:g}, got {v:g}")
+        return v
+
+    def integer(self, key: str, *, lo: int = 0, optional: bool = False, default: int | None = None) -> int:
+        v = self._raw(key, optional, default)
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise self._bad(key, f"must be an integer, got {v!r}")
+        if v < lo:
+            raise self._bad(key, f"must be >= {lo}, got {v}")
+        return int(v)
+
+    def boolean(self, key: str, optional: bool = False, default: bool | None = None) -> bool:
+        v = self._raw(key, optional, default)
+        if not isinstance(v, bool):
+            raise self._bad(key, f"must be true or false, got {v!r}")
+        return v
+
+    def string(self, key: str, choices: tuple[str, ...] | None = None, optional: bool = False,
+               default: str | None = None) -> str:
+        v = self._raw(key, optional, default)
+        if not isinstance(v, str):
+            raise self._bad(key, f"must be a string, got {v!r}")
+        if choices is not None and v not in choices:
+            raise self._bad(key, f"must be one of {', '.join(choices)}, got {v!r}")
+        return v
+
+    def vector(self, key: str, n: int, *, optional: bool = False, default: Any = None) -> tuple[float, ...]:
+        v = self._raw(key, optional, default)
+        if not isinstance(v, (list, tuple)) or len(v) != n or not all(
+                isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
+            raise self._bad(key, f"must be a list of {n} numbers, got {v!r}")
+        arr = tuple(float(x) for x in v)
+        if not all(np.isfinite(arr)):
+            raise self._bad(key, "must be finite")
+        return arr
+
+    def strings(self, key: str, choices: tuple[str, ...]) -> tuple[str, ...]:
+        v = self._raw(key)
+        if not isinstance(v, list) or not v or not all(isinstance(x, str) for x in v):
+            raise self._bad(key, f"must be a non-empty list of strings, got {v!r}")
+        bad = [x for x in v if x not in choices]
+        if bad:
+            raise self._bad(key, f"has unknown entries {bad} (expected some of {', '.join(choices)})")
+        return tuple(v)
+
+    def done(self) -> None:
+        extra = sorted(set(self.table) - self.used)
+        if extra:
+            raise KsError(f"task config [{self.name}] has unknown keys {extra}", self.path)
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    timestep: float          # s (1-2 kHz)
+    control_rate: float      # Hz (>= 500)
+    max_duration: float      # s: an episode that runs longer fails
+    settle_time: float       # s of free simulation before the task starts
+
+
+@dataclass(frozen=True)
+class ObjectConfig:
+    kind: str                # catalogue name of the object to grasp
+    position: tuple[float, float]   # x, y on the table (m, robot base frame)
+    yaw_deg: float
+    mass: float              # kg
+    friction: float          # Coulomb mu
+    force_limit: float       # N per contact: above it the object is damaged
+
+
+@dataclass(frozen=True)
+class TargetConfig:
+    kind: str                # catalogue name of the receptacle (egg_tray, plate, bowl)
+    position: tuple[float, float]
+    yaw_deg: float
+
+
+@dataclass(frozen=True)
+class GraspConfig:
+    fingers: tuple[str, ...]  # the fingers that grasp (tripod: thumb, index, middle)
+    force_min: float          # N: grip floor of the regulation
+    force_max: float          # N: ceiling of the regulation
+    margin_target: float      # friction margin to keep (0 = on the cone, 1 = no tangential load)
+    safety: float             # never above safety * force_limit
+    gain: float               # synergy units per N per s
+    open_loop_squeeze: float  # --no-tactile: fixed squeeze beyond the surface (synergy units)
+    close_time: float         # s to close the hand onto the object
+    grasp_height: float       # m: height of the grasp point above the object's base
+
+
+@dataclass(frozen=True)
+class MotionConfig:
+    approach_height: float    # m above the grasp point
+    lift_height: float        # m lift before carrying
+    carry_height: float       # m above the table while carrying
+    speed: float              # m/s Cartesian speed of the tool
+    place_height: float       # m above the receptacle's top at release
+
+
+@dataclass(frozen=True)
+class ManipulationConfig:
+    kind: str                 # "align" (egg), "pour" (ketchup), "none" (grape)
+    rotate_deg: float         # arm rotation during the manipulation (pour: 180)
+    duration: float           # s
+    synergy_delta: tuple[float, ...]  # e_m end minus e_m start along the synergies (via-point)
+    target_min: float         # pour: poured amount range (g); unused otherwise
+    target_max: float
+
+
+@dataclass(frozen=True)
+class PerceptionConfig:
+    enabled: bool
+    camera_position: tuple[float, float, float]
+    camera_target: tuple[float, float, float]
+    width: int
+    height: int
+    noise: bool
+
+
+@dataclass(frozen=True)
+class TactileConfig:
+    noise_std: float          # N per axis
+    sample_rate: float        # Hz
+    latency: float            # s
+
+
+@dataclass(frozen=True)
+class RandomizeConfig:
+    position: float           # m, uniform +- on x and y
+    yaw_deg: float            # deg, uniform +-
+    mass: float               # relative, uniform +-
+    friction: float           # relative, uniform +-
+    noise_scale: float        # sensor noise multiplied by U(1, 1 + noise_scale)
+
+
+@dataclass(frozen=True)
+class SuccessConfig:
+    place_tolerance: float    # m: object within this of the target (egg: chamber centre)
+    drop_height: float        # m: object below this height above the table while carried = dropped
+
+
+@dataclass(frozen=True)
+class TaskConfig:
+    """A validated task description."""
+
+    task: str
+    sim: SimConfig
+    object: ObjectConfig
+    target: TargetConfig
+    grasp: GraspConfig
+    motion: MotionConfig
+    manipulation: ManipulationConfig
+    perception: PerceptionConfig
+    tactile: TactileConfig
+    randomize: RandomizeConfig
+    success: SuccessConfig
+    source: str = ""
+    raw: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able form (stored in the run artifact's ``config``)."""
+        out: dict[str, Any] = {"task": self.task, "source": self.source}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if hasattr(v, "__dataclass_fields__"):
+                out[f.name] = {g.name: (list(x) if isinstance(x := getattr(v, g.name), tuple) else x)
+                               for g in fields(v)}
+        return out
+
+    def with_object(self, **changes: Any) -> TaskConfig:
+        """A copy with some `ObjectConfig` fields replaced (randomisation)."""
+        return replace(self, object=replace(self.object, **changes))
+
+
+def default_config_path(task: str) -> Path:
+    """``pipelines/<task>.toml``; an unknown task is a `KsError`."""
+    if task not in TASKS:
+        raise KsError(f"unknown task '{task}' (expected one of {', '.join(TASKS)})")
+    return PIPELINES_DIR / f"{task}.toml"
+
+
+def parse_task_config(raw: dict[str, Any], source: str = "<config>") -> TaskConfig:
+    """Validate a parsed TOML document into a `TaskConfig` (raises `KsError` naming ``source``)."""
+    path = source
+    task = raw.get("task")
+    if task is None:
+        raise KsError("task config lacks the key 'task'", path)
+    if task not in TASKS:
+        raise KsError(f"task config 'task' must be one of {', '.join(TASKS)}, got {task!r}", path)
+    known = {"task", "sim", "object", "target", "grasp", "motion", "manipulation", "perception", "tactile",
+             "randomize", "success"}
+    extra = sorted(set(raw) - known)
+    if extra:
+        raise KsError(f"task config has unknown sections or keys {extra}", path)
+
+    s = _Section(raw, "sim", path)
+    sim = SimConfig(timestep=s.num("timestep", lo=1e-4, hi=2e-3),
+                    control_rate=s.num("control_rate", lo=500.0, hi=2000.0),
+                    max_duration=s.num("max_duration", lo=0.0, lo_open=True),
+                    settle_time=s.num("settle_time", lo=0.0))
+    s.done()
+    if sim.control_rate * sim.timestep > 1.0 + 1e-9:
+        raise KsError("task config [sim] control_rate must not exceed the simulation rate 1/timestep", path)
+
+    s = _Section(raw, "object", path)
+    obj = ObjectConfig(kind=s.string("kind"), position=s.vector("position", 2), yaw_deg=s.num("yaw_deg"),
+                       mass=s.num("mass", lo=0.0, lo_open=True, hi=5.0),
+                       friction=s.num("friction", lo=0.0, lo_open=True, hi=3.0),
+                       force_limit=s.num("force_limit", lo=0.0, lo_open=True))
+    s.done()
+
+    s = _Section(raw, "target", path)
+    tgt = TargetConfig(kind=s.string("kind"), position=s.vector("position", 2), yaw_deg=s.num("yaw_deg"))
+    s.done()
+
+    s = _Section(raw, "grasp", path)
+    grasp = GraspConfig(fingers=s.strings("fingers", FINGERS),
+                        force_min=s.num("force_min", lo=0.0, lo_open=True),
+                        force_max=s.num("force_max", lo=0.0, lo_open=True),
+                        margin_target=s.num("margin_target", lo=0.0, hi=0.95),
+                        safety=s.num("safety", lo=0.0, lo_open=True, hi=1.0),
+                        gain=s.num("gain", lo=0.0, lo_open=True),
+                        open_loop_squeeze=s.num("open_loop_squeeze"),
+                        close_time=s.num("close_time", lo=0.0, lo_open=True),
+                        grasp_height=s.num("grasp_height", lo=0.0))
+    s.done()
+    if "thumb" not in grasp.fingers or len(grasp.fingers) < 2:
+        raise KsError("task config [grasp] 'fingers' must include the thumb and at least one finger", path)
+    if grasp.force_max < grasp.force_min:
+        raise KsError("task config [grasp] 'force_max' must be >= 'force_min'", path)
+    if grasp.force_min >= grasp.safety * obj.force_limit:
+        raise KsError(f"task config [grasp] 'force_min' ({grasp.force_min:g} N) must be below safety * "
+                      f"[object] force_limit ({grasp.safety * obj.force_limit:g} N)", path)
+
+    s = _Section(raw, "motion", path)
+    motion = MotionConfig(approach_height=s.num("approach_height", lo=0.0, lo_open=True),
+                          lift_height=s.num("lift_height", lo=0.0, lo_open=True),
+                          carry_height=s.num("carry_height", lo=0.0, lo_open=True),
+                          speed=s.num("speed", lo=0.0, lo_open=True, hi=2.0),
+                          place_height=s.num("place_height", lo=0.0))
+    s.done()
+
+    s = _Section(raw, "manipulation", path)
+    kind = s.string("kind", ("align", "pour", "none"))
+    man = ManipulationConfig(kind=kind, rotate_deg=s.num("rotate_deg", lo=-360.0, hi=360.0),
+                             duration=s.num("duration", lo=0.0),
+                             synergy_delta=tuple(float(x) for x in s._raw("synergy_delta")),
+                             target_min=s.num("target_min", lo=0.0, optional=True, default=0.0),
+                             target_max=s.num("target_max", lo=0.0, optional=True, default=0.0))
+    s.done()
+    if not all(np.isfinite(man.synergy_delta)):
+        raise KsError("task config [manipulation] 'synergy_delta' must be finite numbers", path)
+    if kind == "pour" and not (0 < man.target_min < man.target_max):
+        raise KsError("task config [manipulation] pour needs 0 < target_min < target_max (g)", path)
+
+    s = _Section(raw, "perception", path)
+    per = PerceptionConfig(enabled=s.boolean("enabled"), camera_position=s.vector("camera_position", 3),
+                           camera_target=s.vector("camera_target", 3), width=s.integer("width", lo=16),
+                           height=s.integer("height", lo=16), noise=s.boolean("noise"))
+    s.done()
+
+    s = _Section(raw, "tactile", path)
+    tac = TactileConfig(noise_std=s.num("noise_std", lo=0.0), sample_rate=s.num("sample_rate", lo=0.0, lo_open=True),
+                        latency=s.num("latency", lo=0.0, hi=0.1))
+    s.done()
+
+    s = _Section(raw, "randomize", path)
+    rnd = RandomizeConfig(position=s.num("position", lo=0.0, hi=0.1), yaw_deg=s.num("yaw_deg", lo=0.0, hi=180.0),
+                          mass=s.num("mass", lo=0.0, hi=0.9), friction=s.num("friction", lo=0.0, hi=0.9),
+                          noise_scale=s.num("noise_scale", lo=0.0))
+    s.done()
+
+    s = _Section(raw, "success", path)
+    suc = SuccessConfig(place_tolerance=s.num("place_tolerance", lo=0.0, lo_open=True),
+                        drop_height=s.num("drop_height", lo=0.0))
+    s.done()
+
+    return TaskConfig(task=str(task), sim=sim, object=obj, target=tgt, grasp=grasp, motion=motion,
+                      manipulation=man, perception=per, tactile=tac, randomize=rnd, success=suc,
+                      source=str(source), raw=raw)
+
+
+def load_task_config(task: str, path: str | Path | None = None) -> TaskConfig:
+    """Load ``pipelines/<task>.toml`` (or ``path``) and check that it describes ``task``."""
+    p = Path(path) if path is not None else default_config_path(task)
+    if task not in TASKS:
+        raise KsError(f"unknown task '{task}' (expected one of {', '.join(TASKS)})")
+    cfg = parse_task_config(load_toml(p), str(p))
+    if cfg.task != task:
+        raise KsError(f"config describes task '{cfg.task}', not '{task}'", p)
+    return cfg

@@ -1,0 +1,97 @@
+"""Grasp matrix, friction cone and the tactile grip regulator (Eq. 11) on known forces."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ks_cli.control.grasp import (
+    GripRegulator,
+    RegulatorConfig,
+    balancing_forces,
+    friction_margin,
+    grasp_matrix,
+    inside_friction_cone,
+    internal_force_basis,
+    object_wrench,
+    squeeze_for_wrench,
+    to_contact_frames,
+)
+
+
+def test_friction_cone_known_forces():
+    mu = 0.5
+    forces = np.array([
+        [2.0, 0.0, 0.0],   # pure normal: margin 1
+        [2.0, 0.6, 0.8],   # |Ft| = 1.0 = mu Fn: on the cone, margin 0
+        [2.0, 0.3, 0.4],   # |Ft| = 0.5: margin 0.5
+        [1.0, 1.0, 0.0],   # |Ft| = 1 > 0.5: outside, margin -1
+        [0.0, 0.1, 0.0],   # no contact
+    ])
+    m = friction_margin(forces, mu)
+    np.testing.assert_allclose(m[:4], [1.0, 0.0, 0.5, -1.0], atol=1e-12)
+    assert np.isnan(m[4])
+    np.testing.assert_array_equal(inside_friction_cone(forces, mu), [True, True, True, False, False])
+
+
+def test_coulomb_not_paper_printed_form():
+    # The paper prints Fz / |Ft| > mu; Coulomb is |Ft| <= mu Fz. With mu = 0.64 and
+    # Fz = 1, |Ft| = 1.2: the printed form says 0.83 > 0.64 "stable", Coulomb says slipping.
+    f = np.array([[1.0, 1.2, 0.0]])
+    assert not inside_friction_cone(f, 0.64)[0]
+    assert friction_margin(f, 0.64)[0] < 0
+
+
+def test_grasp_matrix_symmetric_two_finger_grasp():
+    # Two contacts at +-r on x, object at the origin: pinv(G) of the weight gives each contact
+    # half the weight, straight up (tangential to the contact normals +-x).
+    r, m = 0.03, 0.1
+    p = np.array([[r, 0.0, 0.0], [-r, 0.0, 0.0]])
+    G = grasp_matrix(p, np.zeros(3))
+    assert G.shape == (6, 6)
+    w = object_wrench(m)
+    f = balancing_forces(G, w)
+    np.testing.assert_allclose(f, [[0, 0, m * 9.81 / 2]] * 2, atol=1e-12)
+    np.testing.assert_allclose(G @ f.ravel(), w, atol=1e-12)
+    # the internal forces are the squeeze along the line between the contacts
+    N = internal_force_basis(G)
+    assert N.shape == (6, 1)
+    d = N[:, 0].reshape(2, 3)
+    d = d / np.sign(d[1, 0])
+    np.testing.assert_allclose(d / np.linalg.norm(d), np.array([[-1, 0, 0], [1, 0, 0]]) / np.sqrt(2), atol=1e-12)
+    # contact-frame split: normals point into the object
+    normals = -p / r
+    cf = to_contact_frames(f, normals)
+    np.testing.assert_allclose(cf[:, 0], 0.0, atol=1e-12)
+    np.testing.assert_allclose(cf[:, 1], m * 9.81 / 2, atol=1e-12)
+    need = squeeze_for_wrench(G, w, normals, mu=0.5, margin_target=0.0)
+    assert need == pytest.approx(m * 9.81 / 2 / 0.5)
+
+
+def test_grasp_matrix_torque_balance_tripod():
+    # three contacts 120 deg apart in a horizontal plane: G f = w holds for a torque too
+    ang = np.deg2rad([90, 210, 330])
+    p = 0.025 * np.stack([np.cos(ang), np.sin(ang), np.zeros(3)], axis=1)
+    G = grasp_matrix(p, np.zeros(3))
+    w = np.array([0.1, -0.2, 0.7, 0.001, -0.002, 0.003])
+    f = balancing_forces(G, w)
+    np.testing.assert_allclose(G @ f.ravel(), w, atol=1e-12)
+
+
+def test_regulator_tracks_window_and_respects_limit():
+    cfg = RegulatorConfig(force_min=2.4, force_max=3.2, force_limit=5.0, safety=0.8, gain=0.02, max_rate=1.0)
+    reg = GripRegulator(cfg, mu=0.64)
+    dt = 0.002
+    stiffness = 400.0  # N per m of closure
+    for _ in range(2000):
+        fn = stiffness * max(reg.s, 0.0)
+        forces = np.array([[fn, 0.1, 0.0], [fn, 0.1, 0.0]])
+        reg.update(forces, dt)
+    assert 2.3 < stiffness * reg.s < 2.5
+    # large tangential load: the target rises to keep the margin, but stays under the window top
+    forces = np.array([[2.4, 1.4, 0.0], [2.4, 1.4, 0.0]])
+    assert reg.force_target(forces) == pytest.approx(3.2)
+    # a finger pressing above safety * limit makes the regulator back off
+    s0 = reg.s
+    reg.update(np.array([[4.5, 0.0, 0.0], [1.0, 0.0, 0.0]]), dt)
+    assert reg.s < s0
