@@ -105,6 +105,8 @@ def main(argv: list[str] | None = None) -> int:
         "csv_ratio_to_loadtxt": t_csv / t_floor, "bag_ratio_to_loadtxt": t_bag / t_floor,
         "bag_write_s": t_write_bag,
     }
+    if args.quick and not args.json:
+        print("(smoke mode: fixed per-run costs such as the HDF5 file and fsync dominate; ratios are not the target)")
     if args.json:
         print(json.dumps(res, indent=2))
     else:

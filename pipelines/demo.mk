@@ -13,5 +13,7 @@ $(OUT):
 	mkdir -p $(OUT)
 
 # --- ingest (issue: foundation) -----------------------------------------------------------
-$(OUT)/demos.h5: | $(OUT)
-	$(KS) ingest $(SAMPLE)/demos/csv $(SAMPLE)/demos/bag --out $@ --force
+# Rebuilt when a sample log or the hand config changes.
+DEMO_LOGS := $(wildcard $(SAMPLE)/demos/csv/*.csv $(SAMPLE)/demos/csv/*.json $(SAMPLE)/demos/bag/*/*)
+$(OUT)/demos.h5: $(DEMO_LOGS) pipelines/hand.toml | $(OUT)
+	$(KS) ingest $(SAMPLE)/demos/csv $(SAMPLE)/demos/bag --hand pipelines/hand.toml --rate 100 --out $@ --force

@@ -220,3 +220,15 @@ def test_bad_options(tmp_path, capsys, out):
     fails(capsys, good, "--out", out, names=side, contains="JSON")
     side.write_text(json.dumps({"object_size": [1, 2]}))
     fails(capsys, good, "--out", out, names=side, contains="object_size")
+
+
+def test_folder_without_logs(tmp_path, capsys, out):
+    folder = tmp_path / "notes"
+    folder.mkdir()
+    (folder / "readme.txt").write_text("nothing to ingest")
+    fails(capsys, folder, "--out", out, names=folder, contains="no demonstration logs")
+
+
+def test_bag_topic_of_another_type(tmp_path, capsys, out):
+    path = write_bag(tmp_path / "b", [_demo()], ros=2, storage="sqlite3", topic="/joint_states")
+    fails(capsys, path, "--out", out, "--topic", "/demo", names=path, contains="holds no sensor_msgs/msg/JointState")

@@ -260,3 +260,19 @@ def test_bag_with_varying_joint_order_uses_the_generic_decoder(tmp_path, capsys)
             w.write(conn, ns, store.serialize_ros1(msg, "sensor_msgs/msg/JointState"))
     got, _ = run_ingest(tmp_path, str(path), "--rate", "20")
     assert np.allclose(got[0].q, q, atol=1e-12)
+
+
+def test_mcap_fast_scan_equals_the_rosbags_decoder(tmp_path, monkeypatch):
+    import ks_cli.demos.rosbag as rb
+
+    demos = [demo("first", 2.0, 200.0), demo("second", 1.5, 200.0, phases=False)]
+    path = write_bag(tmp_path / "b", demos, ros=2, storage="mcap")
+    fast = rb.read_bag(path)
+    monkeypatch.setattr(rb, "_read_mcap_fast", lambda *a, **k: None)
+    slow = rb.read_bag(path)
+    monkeypatch.setattr(rb, "_fast_joint_states", lambda *a, **k: None)
+    slowest = rb.read_bag(path)
+    for a, b, c in zip(fast, slow, slowest):
+        assert a.name == b.name == c.name and a.phases == b.phases == c.phases and a.object == b.object
+        assert np.array_equal(a.t, b.t) and np.array_equal(a.q, b.q)
+        assert np.array_equal(a.t, c.t) and np.array_equal(a.q, c.q)

@@ -186,18 +186,20 @@ class GripRegulator:
     ``f* = clip(max(force_min, f_wrench, max_i |F_t,i| / (mu (1 - m*))), force_min, f_top)``
 
     with ``f_top = min(force_max, safety * force_limit)``; ``s`` integrates the error between
-    ``f*`` and the weakest active contact's normal force (so that every finger holds), and backs
-    off quickly when the strongest contact approaches ``safety * force_limit``.
+    ``f*`` and the grip force (the mean normal force of the chosen contacts), and backs off
+    quickly when the strongest contact exceeds ``safety * force_limit``.
     """
 
     config: RegulatorConfig
     mu: float
     s: float = 0.0
     target_: float = field(default=0.0, init=False)
+    grip_: float = field(default=0.0, init=False)
 
     def reset(self, s: float = 0.0) -> None:
         self.s = float(s)
         self.target_ = 0.0
+        self.grip_ = 0.0
 
     def force_target(self, forces: np.ndarray, f_wrench: float = 0.0) -> float:
         """The grip force target f* (N) for contact forces (n, 3) ``[F_n, F_t1, F_t2]``."""
@@ -212,30 +214,34 @@ class GripRegulator:
         top = min(c.force_max, c.safety * c.force_limit)
         return float(np.clip(target, c.force_min, max(top, c.force_min)))
 
-    def update(self, forces: np.ndarray, dt: float, f_wrench: float = 0.0) -> float:
+    def update(self, forces: np.ndarray, dt: float, f_wrench: float = 0.0,
+               grip: np.ndarray | None = None) -> float:
         """One regulation step; returns the new squeeze amplitude ``s``.
 
         Parameters
         ----------
         forces : array, shape (n, 3)
-            Measured forces of the grasping fingertips ``[F_n, F_t1, F_t2]`` (N).
+            Forces of the grasping fingertips in contact frames ``[F_n, F_t1, F_t2]`` (N).
         dt : float
             Control period (s).
         f_wrench : float
             Normal force per contact that the current wrench needs (`squeeze_for_wrench`).
+        grip : int array, optional
+            Rows of ``forces`` whose mean normal force is the regulated grip force (default: all;
+            the runner passes the fingers opposing the thumb, since the thumb carries their sum).
         """
         c = self.config
         f = np.atleast_2d(forces)
         self.target_ = self.force_target(f, f_wrench)
         fn = f[:, 0]
-        weakest = float(np.min(fn)) if len(fn) else 0.0
+        sel = fn if grip is None else fn[np.asarray(grip)]
+        level = float(np.mean(sel)) if len(sel) else 0.0
         strongest = float(np.max(fn)) if len(fn) else 0.0
-        err = self.target_ - weakest
+        err = self.target_ - level
         ceiling = c.safety * c.force_limit
         if strongest > ceiling:            # about to damage the object: back off hard
             err = min(err, 4.0 * (ceiling - strongest))
-        elif strongest > c.force_max:      # one finger pressing too hard while another is light
-            err = min(err, c.force_max - strongest)
+        self.grip_ = level
         ds = np.clip(c.gain * err, -c.max_rate, c.max_rate) * dt
         self.s = float(self.s + ds)
         return self.s

@@ -138,6 +138,16 @@ def dls_step(
         J = J * w[:, None]
         err = err * w
     m, n = J.shape
+    if q_rest is None or null_gain <= 0.0:
+        # fast path: one solve; re-solved without the joints that would cross a limit
+        dq = J.T @ np.linalg.solve(J @ J.T + damping ** 2 * np.eye(m), err)
+        if max_step is not None:
+            peak = float(np.max(np.abs(dq))) if n else 0.0
+            if peak > max_step:
+                dq *= max_step / peak
+        q_new = q + dq
+        if np.all((q_new >= lower) & (q_new <= upper)):
+            return q_new
     active = np.ones(n, dtype=bool)
     dq = np.zeros(n)
     for _ in range(3):

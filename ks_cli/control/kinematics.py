@@ -175,6 +175,7 @@ class HandGeometry:
     pad_pos: np.ndarray
     pad_point: np.ndarray
     pad_half_size: np.ndarray
+    pad_shape: str
     pad_friction: np.ndarray
     pad_solref: np.ndarray
     palm_in_flange: np.ndarray
@@ -245,7 +246,7 @@ def hand_geometry(hand: HandConfig) -> HandGeometry:
     t_ld = float(_num(thumb, "distal_length", None, "thumb", src))
     r_t = float(_num(thumb, "radius", None, "thumb", src))
     m_t = float(_num(thumb, "phalanx_mass", None, "thumb", src))
-    r0 = float(_num(tsim, "rotation_offset", 0.35, "thumb_sim", src))
+    r0 = float(_num(tsim, "rotation_offset", 0.8, "thumb_sim", src))
     c_t = float(_num(tsim, "distal_coupling", 1.0, "thumb_sim", src))
     pad_half = _num(pads, "half_size", [0.0065, 0.009, 0.0025], "pads", src)
     pad_fric = _num(pads, "friction", [0.3, 0.003, 0.0001], "pads", src)
@@ -292,8 +293,18 @@ def hand_geometry(hand: HandConfig) -> HandGeometry:
         radii.append(r_f)
         dist_len.append(ld[k])
     radii, dist_len = np.array(radii), np.array(dist_len)
-    pad_pos = np.column_stack([np.zeros(5), dist_len - radii, radii + pad_half[2] - 0.001])
-    pad_point = pad_pos + np.array([0.0, 0.0, pad_half[2]])
+    pad_shape = str(pads.get("shape", "box"))
+    if pad_shape == "box":
+        # a thin box on the palmar face; half_size = (across, along, thickness)
+        pad_pos = np.column_stack([np.zeros(5), dist_len - radii, radii + pad_half[2] - 0.001])
+        pad_point = pad_pos + np.array([0.0, 0.0, pad_half[2]])
+    elif pad_shape == "ellipsoid":
+        # an ellipsoid capping the fingertip (palmar face and tip); half_size = semi-axes
+        # (across, along, palmar); centred on the phalanx axis so its tip meets the capsule's
+        pad_pos = np.column_stack([np.zeros(5), dist_len - pad_half[1], np.zeros(5)])
+        pad_point = pad_pos + np.array([0.0, 0.0, pad_half[2]])
+    else:
+        raise KsError(f"hand config [pads] shape must be 'box' or 'ellipsoid', got {pad_shape!r}", src)
 
     # palm in the flange frame: palm y along flange z, palm z along flange x (rolled by `roll`)
     Rm = np.column_stack([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
@@ -303,7 +314,7 @@ def hand_geometry(hand: HandConfig) -> HandGeometry:
     palm_in_flange[:3, 3] = [0.0, 0.0, adapter + half[1]]
     return HandGeometry(
         palm_half_size=half, palm_mass=palm_mass, chains=tuple(chains), pad_pos=pad_pos, pad_point=pad_point,
-        pad_half_size=pad_half, pad_friction=pad_fric, pad_solref=pad_solref, palm_in_flange=palm_in_flange,
+        pad_half_size=pad_half, pad_shape=pad_shape, pad_friction=pad_fric, pad_solref=pad_solref, palm_in_flange=palm_in_flange,
         adapter_length=adapter, adapter_mass=adapter_mass, joint_index=jidx,
     )
 

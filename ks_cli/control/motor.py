@@ -154,8 +154,8 @@ def calibration_features(readings: np.ndarray, theta: np.ndarray) -> np.ndarray:
     return np.hstack([r.reshape(r.shape[0], 15), t])
 
 
-def generate_calibration(hand: HandConfig, *, n_samples: int = 300, seed: int = 0, settle_s: float = 0.3,
-                         timestep: float = 0.001, squeeze_max: float = 0.25, tilt_max: float = 0.35,
+def generate_calibration(hand: HandConfig, *, n_samples: int = 400, seed: int = 0, settle_s: float = 0.3,
+                         timestep: float = 0.001, squeeze_max: float = 0.15, tilt_max: float = 0.1,
                          noise_std_n: float | None = None) -> CalibrationData:
     """Press the simulated hand's pads against obstacles and record force, posture and current.
 
@@ -251,7 +251,8 @@ class ForceToCurrentMLP:
     ----------
     hidden_layer_sizes : tuple of int
     activation : ``"tanh"`` | ``"relu"`` | ``"logistic"``
-    alpha : L2 penalty.
+    alpha : L2 penalty (on standardised data; 1.0 keeps 64 tanh units from over-fitting 400
+        samples).
     max_iter : L-BFGS iterations.
     seed : weight initialisation seed.
 
@@ -264,8 +265,8 @@ class ForceToCurrentMLP:
     val_r2_ : float, coefficient of determination on the held-out samples.
     """
 
-    def __init__(self, hidden_layer_sizes: tuple[int, ...] = (32, 32), *, activation: str = "tanh",
-                 alpha: float = 1e-4, max_iter: int = 2000, seed: int = 0) -> None:
+    def __init__(self, hidden_layer_sizes: tuple[int, ...] = (64,), *, activation: str = "tanh",
+                 alpha: float = 1.0, max_iter: int = 500, seed: int = 0) -> None:
         self.hidden_layer_sizes = tuple(int(h) for h in hidden_layer_sizes)
         self.activation = activation
         self.alpha = alpha
@@ -379,8 +380,8 @@ class ForceToCurrentMLP:
         return self
 
 
-def calibrate_motor_model(hand: HandConfig, *, n_samples: int = 300, seed: int = 0,
-                          hidden_layer_sizes: tuple[int, ...] = (32, 32)) -> tuple[ForceToCurrentMLP, CalibrationData]:
+def calibrate_motor_model(hand: HandConfig, *, n_samples: int = 400, seed: int = 0,
+                          hidden_layer_sizes: tuple[int, ...] = (64,)) -> tuple[ForceToCurrentMLP, CalibrationData]:
     """`generate_calibration` then `ForceToCurrentMLP.fit`, both seeded by ``seed``."""
     data = generate_calibration(hand, n_samples=n_samples, seed=seed)
     mlp = ForceToCurrentMLP(hidden_layer_sizes, seed=seed).fit(data.features, data.current)

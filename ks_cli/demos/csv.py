@@ -11,6 +11,7 @@ from __future__ import annotations
 import csv as _csv
 import json
 import math
+import re
 from pathlib import Path
 from typing import Any
 
@@ -55,8 +56,9 @@ def read_header(path: Path) -> tuple[list[str], str]:
 
 
 def find_time_column(names: list[str], path: Path) -> str:
-    """The time column's name, or a `KsError` listing the columns."""
-    lower = {n.lower(): n for n in names}
+    """The time column's name (a unit suffix such as ``time (s)`` or ``t [s]`` is allowed), or a
+    `KsError` listing the columns."""
+    lower = {re.sub(r"\s*[(\[]\s*s(ec)?\s*[)\]]$", "", n.strip().lower()): n for n in names}
     for cand in TIME_COLUMNS:
         if cand in lower:
             return lower[cand]
@@ -116,7 +118,8 @@ def read_table(path: Path) -> tuple[np.ndarray, np.ndarray, list[str], np.ndarra
     try:
         table = pacsv.read_csv(
             path,
-            read_options=pacsv.ReadOptions(encoding="utf8"),
+            # threads pay off only on big files (and cost several ms of start-up on small ones)
+            read_options=pacsv.ReadOptions(encoding="utf8", use_threads=path.stat().st_size > (16 << 20)),
             parse_options=pacsv.ParseOptions(delimiter=delim),
             convert_options=pacsv.ConvertOptions(column_types=types, null_values=_NULLS, strings_can_be_null=False),
         )

@@ -19,6 +19,7 @@ offset between the JointState header stamps and their record times.
 
 from __future__ import annotations
 
+import functools
 import json
 from pathlib import Path
 from typing import Any
@@ -34,7 +35,9 @@ STRING = "std_msgs/msg/String"
 
 
 def _norm(topic: str) -> str:
-    return "/" + topic.strip().lstrip("/")
+    from ks_cli.demos._mcap import norm_topic
+
+    return norm_topic(topic)
 
 
 def _open(path: Path):
@@ -78,19 +81,26 @@ def _strings(reader: Any, topic: str | None, required: bool, path: Path) -> list
     return out
 
 
-def _fast_joint_states(reader: Any, msgs: list[tuple[Any, int, Any]]) -> tuple[np.ndarray, ...] | None:
+def _decode_block(decoder: Any, rec: np.ndarray, buf: np.ndarray, cdr: bool) -> tuple[np.ndarray, ...] | None:
     """Vectorised decoding of plain JointState messages that share one byte layout.
 
     Teleoperation rigs publish the same joint names in every message, so every serialised message
     has the same length and the same bytes between the stamp and the positions. Then the stamps and
     positions sit at fixed offsets and are read for all messages at once with numpy. Returns None
     (the caller decodes message by message) when the layout differs anywhere.
+
+    Parameters
+    ----------
+    decoder : has ``deserialize(raw, msgtype)`` (an ``AnyReader``).
+    rec : ndarray, shape (M,), record times in ns.
+    buf : ndarray of uint8, shape (M, L), the serialised messages.
+    cdr : ROS 2 (CDR) rather than ROS 1 serialisation.
     """
-    if any(conn.msgtype != JOINT_STATE for conn, _, _ in msgs[:1]) or len({id(c) for c, _, _ in msgs}) != 1:
+    if buf.ndim != 2 or buf.shape[0] == 0 or buf.shape[1] < 16:
         return None
-    raw0 = bytes(msgs[0][2])
+    raw0 = buf[0].tobytes()
     try:
-        msg0 = reader.deserialize(raw0, JOINT_STATE)
+        msg0 = decoder.deserialize(raw0, JOINT_STATE)
     except Exception:
         return None
     names = [str(n) for n in msg0.name]
@@ -98,7 +108,6 @@ def _fast_joint_states(reader: Any, msgs: list[tuple[Any, int, Any]]) -> tuple[n
     n_j = len(names)
     if n_j == 0 or pos0.size != n_j:
         return None
-    cdr = bool(getattr(reader, "is2", False))
     if cdr and raw0[:2] != b"\x00\x01":  # only little-endian CDR
         return None
     sec_t = "<i4" if cdr else "<u4"
@@ -109,17 +118,82 @@ def _fast_joint_states(reader: Any, msgs: list[tuple[Any, int, Any]]) -> tuple[n
     at = raw0.find(pos0.tobytes(), 12)
     if at < 12:
         return None
-    size = len(raw0)
-    prefix = raw0[12:at]
-    raws = [bytes(r) for _, _, r in msgs]
-    if any(len(r) != size or r[12:at] != prefix for r in raws):
+    if not np.array_equal(buf[:, 12:at], np.broadcast_to(buf[0, 12:at], (buf.shape[0], at - 12))):
         return None
-    buf = np.frombuffer(b"".join(raws), dtype=np.uint8).reshape(len(raws), size)
     pos = np.ascontiguousarray(buf[:, at:at + 8 * n_j]).view("<f8").astype(np.float64)
     sec = np.ascontiguousarray(buf[:, 4:8]).view(sec_t).reshape(-1).astype(np.int64)
     nsec = np.ascontiguousarray(buf[:, 8:12]).view("<u4").reshape(-1).astype(np.int64)
+    return sec * 1_000_000_000 + nsec, np.asarray(rec, dtype=np.int64), pos, names
+
+
+def _fast_joint_states(reader: Any, msgs: list[tuple[Any, int, Any]]) -> tuple[np.ndarray, ...] | None:
+    """`_decode_block` on messages read by rosbags (one connection, equal sizes)."""
+    if msgs[0][0].msgtype != JOINT_STATE or len({id(c) for c, _, _ in msgs}) != 1:
+        return None
+    size = len(msgs[0][2])
+    if any(len(r) != size for _, _, r in msgs):
+        return None
+    buf = np.frombuffer(b"".join(bytes(r) for _, _, r in msgs), dtype=np.uint8).reshape(len(msgs), size)
     rec = np.fromiter((int(ts) for _, ts, _ in msgs), dtype=np.int64, count=len(msgs))
-    return sec * 1_000_000_000 + nsec, rec, pos, names
+    return _decode_block(reader, rec, buf, bool(getattr(reader, "is2", False)))
+
+
+@functools.lru_cache(maxsize=2)
+def _store(ros2: bool) -> Any:
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS2_HUMBLE if ros2 else Stores.ROS1_NOETIC)
+
+
+class _CdrDecoder:
+    """``deserialize(raw, msgtype)`` with the standard ROS 2 types (JointState, String)."""
+
+    @staticmethod
+    def deserialize(raw: bytes, msgtype: str) -> Any:
+        return _store(True).deserialize_cdr(raw, msgtype)
+
+
+def _read_mcap_fast(path: Path, topic: str, phase_topic: str | None, demo_topic: str | None) -> tuple | None:
+    """Joint states and String topics of an uncompressed MCAP bag, without rosbags' per-record loop.
+
+    Returns None whenever the bag is not in that simple form or anything looks wrong; the caller
+    then reads it with rosbags, which also words the errors.
+    """
+    from ks_cli.demos._mcap import scan_mcap
+
+    if path.is_dir():
+        if not (path / "metadata.yaml").is_file() or any(path.glob("*.db3")):
+            return None
+        files = sorted(path.glob("*.mcap"))
+    else:
+        files = [path] if path.suffix.lower() == ".mcap" else []
+    if not files:
+        return None
+    found = scan_mcap(files, [topic, phase_topic or "/phase", demo_topic or "/demo"])
+    if found is None or _norm(topic) not in found:
+        return None
+    schema, times, payload = found[_norm(topic)]
+    if schema != JOINT_STATE or not isinstance(payload, np.ndarray) or payload.shape[0] == 0:
+        return None
+    decoded = _decode_block(_CdrDecoder, times, payload, True)
+    if decoded is None:
+        return None
+    events: list[list[tuple[int, str]]] = []
+    for given, default in ((phase_topic, "/phase"), (demo_topic, "/demo")):
+        entry = found.get(_norm(given or default))
+        if entry is None:
+            if given is not None:
+                return None  # the slow path reports the missing topic
+            events.append([])
+            continue
+        schema_s, times_s, pl = entry
+        if schema_s != STRING:
+            return None
+        try:
+            events.append([(int(ts), str(_CdrDecoder.deserialize(bytes(r), STRING).data)) for ts, r in zip(times_s, pl)])
+        except Exception:
+            return None
+    return decoded, events[0], events[1]
 
 
 def _joint_states(reader: Any, topic: str, path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]]:
@@ -212,17 +286,21 @@ def read_bag(
     demo_topic : String topic delimiting demonstrations; ``None`` reads ``/demo`` when the bag has it.
     notes : when given, receives remarks on what the reader had to decide (e.g. record times used).
     """
-    reader = _open(path)
-    try:
-        stamps, rec, q, names = _joint_states(reader, topic, path)
-        bad = np.argwhere(~np.isfinite(q))
-        if bad.size:
-            r, c = bad[0]
-            raise KsError(f"message {r + 1} on '{topic}', joint '{names[c]}': non-finite value {q[r, c]}", path)
-        phase_ev = _strings(reader, phase_topic or "/phase", phase_topic is not None, path)
-        demo_ev = _strings(reader, demo_topic or "/demo", demo_topic is not None, path)
-    finally:
-        reader.close()
+    fast = _read_mcap_fast(path, topic, phase_topic, demo_topic)
+    if fast is not None:
+        (stamps, rec, q, names), phase_ev, demo_ev = fast
+    else:
+        reader = _open(path)
+        try:
+            stamps, rec, q, names = _joint_states(reader, topic, path)
+            phase_ev = _strings(reader, phase_topic or "/phase", phase_topic is not None, path)
+            demo_ev = _strings(reader, demo_topic or "/demo", demo_topic is not None, path)
+        finally:
+            reader.close()
+    bad = np.argwhere(~np.isfinite(q))
+    if bad.size:
+        r, c = bad[0]
+        raise KsError(f"message {r + 1} on '{topic}', joint '{names[c]}': non-finite value {q[r, c]}", path)
     if np.all(stamps == 0):
         stamps_ns = rec.copy()  # header stamps never set: fall back on the record times
         if notes is not None:
@@ -248,6 +326,10 @@ def read_bag(
                 meta = {"name": str(meta)}
             end = starts[k + 1] if k + 1 < len(starts) else np.inf
             segments.append((when, end, meta))
+        before = int(np.sum(stamps < starts[0] - 1e-9))
+        if before and notes is not None:
+            notes.append(f"{path}: {before} JointState message(s) before the first '{demo_topic or '/demo'}' "
+                         "message belong to no demonstration (ignored)")
     else:
         segments.append((-np.inf, np.inf, {}))
     per_demo = side.get("demos", {}) if isinstance(side.get("demos"), dict) else {}

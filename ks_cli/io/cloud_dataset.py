@@ -2,7 +2,9 @@
 
 Layout::
 
-    scenes/scene_0000/   points (N, 3) float32 [m, robot base frame]; instance (N,) int16
+    scenes/scene_0000/   points (N, 3) float32 [m, robot base frame] (or int16 quantised: attributes
+                         ``quantum`` [m] and ``offset`` (3,) [m], point = offset + quantum * value);
+                         instance (N,) int16
                          (k = object k, -1 table, -2 other); names, labels (K,) str;
                          positions (K, 3) [m]; quats (K, 4) w-first; unoccluded (K,) uint8;
                          camera_pose (4, 4) camera-to-base (optical frame);
@@ -33,13 +35,24 @@ def _strs(v: Any) -> list[str]:
     return [str(x) for x in v]
 
 
+def _points_dataset(points: np.ndarray, quantum: float | None) -> Dataset:
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if quantum is None or len(pts) == 0:
+        return Dataset(pts.astype(np.float32), units="m")
+    offset = np.round((pts.max(axis=0) + pts.min(axis=0)) / 2.0, 3)
+    q = np.round((pts - offset) / quantum)
+    if np.abs(q).max() > 32767:
+        return Dataset(pts.astype(np.float32), units="m")
+    return Dataset(q.astype(np.int16), units="m", attrs={"quantum": float(quantum), "offset": offset.tolist()})
+
+
 def write_cloud_dataset(path: str | Path, scenes: Sequence[RenderedScene], *, config=None, seed=None, inputs=(),
-                        force: bool = False) -> Path:
-    """Write scenes as a ``cloud_dataset`` artifact."""
+                        force: bool = False, quantum: float | None = None) -> Path:
+    """Write scenes as a ``cloud_dataset`` artifact (``quantum``: m, store points as int16 multiples of it)."""
     groups: dict[str, Any] = {}
     for i, s in enumerate(scenes):
         g: dict[str, Any] = {
-            "points": Dataset(np.asarray(s.points, dtype=np.float32), units="m"),
+            "points": _points_dataset(s.points, quantum),
             "instance": np.asarray(s.instance, dtype=np.int16),
             "positions": Dataset(np.asarray(s.positions, dtype=np.float64).reshape(-1, 3), units="m"),
             "quats": np.asarray(s.quats, dtype=np.float64).reshape(-1, 4),
@@ -68,8 +81,12 @@ def read_cloud_dataset(path: str | Path) -> list[RenderedScene]:
                 continue
             g = art.tree["scenes"][key]
             intr = g.get("@attrs", {}).get("intrinsics") or {}
+            pts = np.asarray(g["points"]).reshape(-1, 3)
+            qa = g.get("@dattrs", {}).get("points", {})
+            if "quantum" in qa:
+                pts = np.asarray(qa["offset"], dtype=np.float64) + float(qa["quantum"]) * pts.astype(np.float64)
             scenes.append(RenderedScene(
-                points=np.asarray(g["points"], dtype=np.float32).reshape(-1, 3),
+                points=pts.astype(np.float32),
                 instance=np.asarray(g["instance"], dtype=np.int16).reshape(-1),
                 names=_strs(g.get("names", [])), labels=_strs(g.get("labels", [])),
                 positions=np.asarray(g["positions"], dtype=np.float64).reshape(-1, 3),

@@ -6,7 +6,6 @@ Layout of kind ``demos`` (schema version 1, see ``docs/ingest.md``)::
       @hand                 JSON of the hand description (HandConfig.to_dict())
       @joints               list of str, the J joint names (column order of every q)
       @rate                 float, Hz, the uniform sample rate of every demonstration
-      @demo_names           list of str, the demonstrations in their ingest order
     demos/
       <name>/
         @object             str, object name ("" when unknown)
@@ -14,6 +13,7 @@ Layout of kind ``demos`` (schema version 1, see ``docs/ingest.md``)::
         @object_shape       str
         @source             str, the file it was read from
         @format             str, the reader (csv, bag, robomimic, lerobot)
+        @index              int, position in the ingest order (groups are listed by name in HDF5)
         t                   float64 (T,), units s, starts at 0, uniform at `rate`
         q                   float64 (T, J), units rad
         phase_names         str (P,)      -- optional, names from approach/grasp/manipulate/release
@@ -49,7 +49,7 @@ def demos_tree(demos: list[Demonstration], hand: HandConfig, rate: float) -> dic
         dup = sorted({n for n in names if names.count(n) > 1})
         raise KsError(f"duplicate demonstration names: {', '.join(dup)}")
     groups: dict[str, Any] = {}
-    for name, d in zip(names, demos):
+    for index, (name, d) in enumerate(zip(names, demos)):
         if tuple(d.joints) != tuple(hand.joints):
             raise KsError(f"demonstration '{d.name}' has joints {list(d.joints)}, not the hand's {list(hand.joints)}",
                           d.source or None)
@@ -60,6 +60,7 @@ def demos_tree(demos: list[Demonstration], hand: HandConfig, rate: float) -> dic
                 "object_shape": d.object_shape,
                 "source": d.source,
                 "format": d.fmt,
+                "index": index,
             },
             "t": Dataset(np.asarray(d.t, dtype=np.float64), units="s"),
             "q": Dataset(np.asarray(d.q, dtype=np.float64), units="rad"),
@@ -72,8 +73,7 @@ def demos_tree(demos: list[Demonstration], hand: HandConfig, rate: float) -> dic
         groups[name] = g
     return {
         # `hand` is stored as JSON text (a str attribute), decoded by `load_demos`.
-        "@attrs": {"hand": json.dumps(hand.to_dict()), "joints": list(hand.joints), "rate": float(rate),
-                   "demo_names": names},
+        "@attrs": {"hand": json.dumps(hand.to_dict()), "joints": list(hand.joints), "rate": float(rate)},
         "demos": groups,
     }
 
@@ -146,8 +146,8 @@ def load_demos(path: str | Path) -> tuple[list[Demonstration], dict[str, Any]]:
     groups = art.tree.get("demos")
     if not isinstance(groups, dict):
         raise KsError("damaged demos artifact: no 'demos' group", p)
-    order = _as_list(info.get("demo_names"))
-    names = [n for n in order if n in groups] + sorted(n for n in groups if n not in order and not n.startswith("@"))
+    names = sorted((n for n in groups if not n.startswith("@") and isinstance(groups[n], dict)),
+                   key=lambda n: (int(groups[n].get("@attrs", {}).get("index", 1 << 62)), n))
     demos = []
     for name in names:
         g = groups[name]

@@ -8,7 +8,8 @@ For every object class ``o`` (the held-out object):
    ``[tau, e]`` with the model's component count);
 2. a KMP with the kernel under test is fitted on it and *adapted* to ``o`` with points derived
    from ``o``'s demonstrations, the object descriptors that perception + Eq. 7 provide at run
-   time: a via-point at ``o``'s mean grasp-end time with its mean grasp coefficients ``e_g``, a
+   time: a via-point at ``o``'s mean approach-end time with its mean pre-shape coefficients, one
+   at its mean grasp-end time with its mean grasp coefficients ``e_g``, a
    via-point at its mean manipulation-end time with the mean ``e_m`` end coefficients, and an
    end-point at ``tau = 1`` with its mean final coefficients (covariance ``via_var * I``);
 3. the adapted prediction is scored with R (Pearson) and rMSE against ``o``'s own GMR reference
@@ -17,7 +18,9 @@ For every object class ``o`` (the held-out object):
 
 Hyper-parameters (``length_scale``, ``lam``; ``alpha`` for Cauchy) are either given or chosen per
 fold by an inner leave-one-object-out over the training objects only (``select="cv"``, lowest
-mean rMSE), so the held-out object never influences its own hyper-parameters. Table figures are
+mean rMSE), so the held-out object never influences its own hyper-parameters. The covariance
+regulariser ``lam_cov`` only scales the predicted band (not the mean): it is calibrated on the
+training reference (`calibrate_lam_cov`) unless given. Table figures are
 pooled over all folds (all points of all held-out objects). Positions only (``e``, no velocity)
 so that the three kernels are compared on the same task (the exponential kernel has no
 velocity extension, see `ks_cli.learning.kmp`).
@@ -39,8 +42,8 @@ from ks_cli.learning.model import SynergyModel, fit_reference
 from ks_cli.learning.trajectories import PHASES
 
 DEFAULT_GRID: dict[str, tuple[float, ...]] = {
-    "length_scale": (0.03, 0.1, 0.3),
-    "lam": (0.1, 1.0, 10.0),
+    "length_scale": (0.1, 0.3, 1.0),
+    "lam": (0.01, 0.1, 1.0),
     "alpha": (0.5, 2.0),
 }
 
@@ -107,6 +110,13 @@ def adaptation_points(model: SynergyModel, obj: str, via_var: float) -> Adaptati
     tg = tr.phase_bounds[idx, gi, 1]
     ok = np.isfinite(tg) & np.all(np.isfinite(tr.e_g[idx]), axis=1)
     ts, mus = [], []
+    ai = PHASES.index("approach")
+    ta = tr.phase_bounds[idx, ai, 1]
+    oka = np.isfinite(ta) & (ta > 1e-6)
+    if np.any(oka):   # pre-shape: the posture at the end of the approach (aperture before closing)
+        ta_mean = float(np.mean(ta[oka]))
+        ts.append(ta_mean)
+        mus.append(np.mean([[np.interp(ta_mean, tr.tau, tr.e[i, :, j]) for j in range(k)] for i in idx[oka]], axis=0))
     if np.any(ok):
         ts.append(float(np.mean(tg[ok])))
         mus.append(np.mean(tr.e_g[idx][ok], axis=0))
@@ -123,6 +133,31 @@ def adaptation_points(model: SynergyModel, obj: str, via_var: float) -> Adaptati
                       sigma=np.broadcast_to(via_var * np.eye(k), (V, k, k)).copy())
 
 
+LAM_COV_GRID: tuple[float, ...] = tuple(float(x) for x in np.geomspace(1e-3, 1e4, 22))
+
+
+def calibrate_lam_cov(kernel: str, params: dict[str, float], t: np.ndarray, mu: np.ndarray, sigma: np.ndarray,
+                      grid: Sequence[float] = LAM_COV_GRID) -> float:
+    """The covariance regulariser whose predicted covariance best matches the reference's own.
+
+    Eq. 2's covariance is ``(N / lam_cov)(k** - k* (K + lam_cov Sigma)^-1 k*^T)``: its scale depends
+    on ``lam_cov``. The value returned minimises ``|median_n log(tr D_n / tr Sigma_n)|`` on the
+    reference points themselves (training data only), so the predicted band has the size of the
+    demonstrations' spread.
+    """
+    tr_ref = np.trace(sigma, axis1=1, axis2=2)
+    best, best_err = float(grid[0]), np.inf
+    for lc in grid:
+        _, cov = KMP(kernel=kernel, lam_cov=float(lc), **params).fit(t, mu, sigma).predict(t, return_cov=True)
+        ratio = np.trace(cov, axis1=1, axis2=2) / tr_ref
+        if np.any(ratio <= 0):
+            continue
+        err = abs(float(np.median(np.log(ratio))))
+        if err < best_err:
+            best, best_err = float(lc), err
+    return best
+
+
 def _score(actual: np.ndarray, pred: np.ndarray) -> tuple[float, float]:
     return float(pearson_r(actual, pred)), float(rmse(actual, pred))
 
@@ -130,7 +165,8 @@ def _score(actual: np.ndarray, pred: np.ndarray) -> tuple[float, float]:
 def evaluate_kernels(model: SynergyModel, kernels: Sequence[str] = KERNEL_NAMES, *, select: str = "cv",
                      given: dict[str, float] | None = None, grid: dict[str, Sequence[float]] | None = None,
                      n_components: int | None = None, via_var: float = 1e-4, objects: Sequence[str] | None = None,
-                     seed: int = 0, progress: Callable[[str], None] | None = None) -> KernelEvaluation:
+                     lam_cov: float | None = None, seed: int = 0, stride: int = 2,
+                     progress: Callable[[str], None] | None = None) -> KernelEvaluation:
     """Leave-one-object-out evaluation of KMP per kernel (see the module docstring).
 
     Parameters
@@ -142,7 +178,9 @@ def evaluate_kernels(model: SynergyModel, kernels: Sequence[str] = KERNEL_NAMES,
     given : dict with ``length_scale``, ``lam`` (and ``alpha``) for ``select="given"``.
     n_components : GMM components of the training references (default: the model's shared reference count).
     via_var : variance of the adaptation via-/end-points (units of e squared).
+    lam_cov : covariance regulariser of the predicted band (default: `calibrate_lam_cov` per fold).
     objects : held-out objects (default: every object class of the model).
+    stride : the training-reference GMMs use every stride-th sample of each demonstration (speed).
 
     Returns
     -------
@@ -179,7 +217,7 @@ def evaluate_kernels(model: SynergyModel, kernels: Sequence[str] = KERNEL_NAMES,
         if excluded not in cache:
             idx = tr.indices([o for o in all_objs if o not in excluded])
             ref = fit_reference(tr, idx, "train", with_velocity=False, n_components=K, n_points=n_points,
-                                seed=seed)
+                                seed=seed, stride=stride, tol=1e-3)
             cache[excluded] = (ref.t, ref.mu, ref.sigma)
         return cache[excluded]
 
@@ -187,9 +225,10 @@ def evaluate_kernels(model: SynergyModel, kernels: Sequence[str] = KERNEL_NAMES,
            for o in all_objs}
     adapt = {o: adaptation_points(model, o, via_var) for o in all_objs}
 
-    def heldout(kernel: str, params: dict[str, float], excluded: frozenset, target: str, cov: bool = False):
+    def heldout(kernel: str, params: dict[str, float], excluded: frozenset, target: str, cov: bool = False,
+                lam_cov: float | None = None):
         t, mu, sigma = training_ref(excluded)
-        kmp = KMP(kernel=kernel, **params).fit(t, mu, sigma)
+        kmp = KMP(kernel=kernel, lam_cov=lam_cov, **params).fit(t, mu, sigma)
         a = adapt[target]
         kmp.add_via_points(a.t, a.mu, a.sigma)
         tt = own[target][0]
@@ -214,14 +253,15 @@ def evaluate_kernels(model: SynergyModel, kernels: Sequence[str] = KERNEL_NAMES,
             else:
                 params = {key: float(v) for key, v in given.items()
                           if key in ("length_scale", "lam") or (key == "alpha" and kernel == "cauchy")}
-            chosen.append(params)
-            mean, cov = heldout(kernel, params, frozenset({o}), o, cov=True)
+            lc = lam_cov if lam_cov is not None else calibrate_lam_cov(kernel, params, *training_ref(frozenset({o})))
+            chosen.append({**params, "lam_cov": lc})
+            mean, cov = heldout(kernel, params, frozenset({o}), o, cov=True, lam_cov=lc)
             actual[f] = own[o][1]
             pred[f] = mean
             pvar[f] = np.clip(np.diagonal(cov, axis1=1, axis2=2), 0.0, None)
             rh[f], eh[f] = _score(actual[f], mean)
             t_o, mu_o, s_o = own[o]
-            fit_pred = KMP(kernel=kernel, **params).fit(t_o, mu_o, s_o).predict(t_o)
+            fit_pred = KMP(kernel=kernel, **chosen[f]).fit(t_o, mu_o, s_o).predict(t_o)
             rt[f], et[f] = _score(mu_o, fit_pred)
         fits = np.concatenate([KMP(kernel=kernel, **chosen[f]).fit(*own[o]).predict(own[o][0])
                                for f, o in enumerate(objs)])
@@ -235,7 +275,7 @@ def evaluate_kernels(model: SynergyModel, kernels: Sequence[str] = KERNEL_NAMES,
             grid=grid_k, cv_scores=cv_scores)
     return KernelEvaluation(results=results, select=select, n_components=K, via_var=via_var, objects=list(objs),
                             config={"kernels": kernels, "select": select, "given": given, "grid": grid,
-                                    "n_components": K, "via_var": via_var, "seed": seed})
+                                    "n_components": K, "via_var": via_var, "lam_cov": lam_cov, "seed": seed})
 
 
 __all__ = ["evaluate_kernels", "KernelEvaluation", "KernelResult", "param_grid", "adaptation_points",

@@ -63,7 +63,7 @@ class GMM:
     reg_covar : float, default 1e-6
         Added to the diagonal of every covariance (units of the data squared).
     max_iter : int, default 200
-    tol : float, default 1e-6
+    tol : float, default 1e-4
         Convergence threshold on the change of the mean log-likelihood per sample.
     init : {"time_bins", "kmeans++"}, default "time_bins"
     random_state : int or numpy.random.Generator, optional
@@ -81,7 +81,7 @@ class GMM:
     """
 
     def __init__(self, n_components: int = 5, covariance_type: str = "full", reg_covar: float = 1e-6,
-                 max_iter: int = 200, tol: float = 1e-6, init: str = "time_bins",
+                 max_iter: int = 200, tol: float = 1e-4, init: str = "time_bins",
                  random_state: int | np.random.Generator | None = None) -> None:
         self.n_components = n_components
         self.covariance_type = covariance_type

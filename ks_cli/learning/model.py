@@ -140,7 +140,7 @@ class SynergyModel:
 def fit_reference(traj: SynergyTrajectories, idx: np.ndarray, name: str, *, with_velocity: bool = False,
                   n_components: int | str = "auto", candidates: Iterable[int] = DEFAULT_CANDIDATES,
                   n_points: int = 100, reg_covar: float = 1e-5, seed: int = 0,
-                  init: str = "time_bins") -> ObjectReference:
+                  init: str = "time_bins", stride: int = 1, tol: float = 1e-4) -> ObjectReference:
     """GMM over ``[tau, e(, de)]`` of the demonstrations ``idx`` and its GMR reference at ``n_points`` times.
 
     Parameters
@@ -154,6 +154,10 @@ def fit_reference(traj: SynergyTrajectories, idx: np.ndarray, name: str, *, with
         "auto": lowest BIC among ``candidates``.
     n_points : int
         GMR query times, equally spaced on [0, 1].
+    stride : int
+        Use every stride-th sample of each demonstration's grid for the GMM (speed).
+    tol : float
+        EM convergence threshold on the mean log-likelihood per sample.
 
     Returns
     -------
@@ -165,9 +169,9 @@ def fit_reference(traj: SynergyTrajectories, idx: np.ndarray, name: str, *, with
             f"'{name}' has {idx.size} demonstration(s); a reference needs at least 2 (select more with --objects)")
     if int(n_points) < 2:
         raise LearningInputError(f"the reference needs at least 2 points, got {n_points}")
-    X = traj.gmm_data(idx, with_velocity=with_velocity)
+    X = traj.gmm_data(idx, with_velocity=with_velocity, stride=stride)
     bic: dict[int, float] = {}
-    kw = dict(reg_covar=reg_covar, random_state=seed, init=init)
+    kw = dict(reg_covar=reg_covar, random_state=seed, init=init, tol=tol)
     if isinstance(n_components, str):
         if n_components != "auto":
             raise LearningInputError(f"components must be a positive integer or 'auto', got {n_components!r}")

@@ -81,13 +81,18 @@ class SynergyTrajectories:
                 if (objects is None or o in objects) and o not in exclude]
         return np.asarray(keep, dtype=int)
 
-    def gmm_data(self, idx: np.ndarray | None = None, with_velocity: bool = False) -> np.ndarray:
-        """Rows ``[tau, e_1..e_k]`` (and ``de_1..de_k``) of the selected demonstrations, shape (n T, 1 + O)."""
+    def gmm_data(self, idx: np.ndarray | None = None, with_velocity: bool = False, stride: int = 1) -> np.ndarray:
+        """Rows ``[tau, e_1..e_k]`` (and ``de_1..de_k``) of the selected demonstrations, shape (n T', 1 + O).
+
+        ``stride`` keeps every stride-th sample of the common grid (T' = ceil(T / stride)).
+        """
         idx = np.arange(self.n_demos) if idx is None else np.asarray(idx, dtype=int)
-        T = self.tau.shape[0]
-        parts = [np.tile(self.tau, idx.size)[:, None], self.e[idx].reshape(idx.size * T, -1)]
+        sl = slice(None, None, max(1, int(stride)))
+        tau = self.tau[sl]
+        T = tau.shape[0]
+        parts = [np.tile(tau, idx.size)[:, None], self.e[idx][:, sl].reshape(idx.size * T, -1)]
         if with_velocity:
-            parts.append(self.de[idx].reshape(idx.size * T, -1))
+            parts.append(self.de[idx][:, sl].reshape(idx.size * T, -1))
         return np.concatenate(parts, axis=1)
 
 

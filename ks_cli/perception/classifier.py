@@ -16,6 +16,8 @@ from __future__ import annotations
 
 from typing import Any
 
+import warnings
+
 import numpy as np
 
 UNKNOWN = "unknown"
@@ -79,7 +81,12 @@ class ClusterClassifier:
         pred = cross_val_predict(SVC(kernel="rbf", **self.best_params_), Xs, y, cv=folds)
         self.classes_ = classes
         self.cv_confusion_ = confusion_matrix(y, pred, classes)
-        self.svc_ = SVC(kernel="rbf", probability=True, random_state=self.random_state, **self.best_params_).fit(Xs, y)
+        with warnings.catch_warnings():
+            # scikit-learn 1.9 deprecates probability=True (Platt scaling inside libsvm); it is what
+            # the stored parameters (probA_/probB_) describe, so keep it while it exists
+            warnings.simplefilter("ignore", FutureWarning)
+            self.svc_ = SVC(kernel="rbf", probability=True, random_state=self.random_state,
+                            **self.best_params_).fit(Xs, y)
         self.n_features_in_ = X.shape[1]
         return self
 
@@ -94,7 +101,9 @@ class ClusterClassifier:
     def predict_proba(self, X: np.ndarray) -> np.ndarray:
         """(n_samples, n_classes) class probabilities (libsvm's pairwise-coupled Platt scaling)."""
         X = self._check(X)
-        return self.svc_.predict_proba(self.scaler_.transform(X))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", FutureWarning)
+            return self.svc_.predict_proba(self.scaler_.transform(X))
 
     def decision_function(self, X: np.ndarray) -> np.ndarray:
         X = self._check(X)
@@ -156,7 +165,9 @@ class ClusterClassifier:
         sc.n_samples_seen_ = int(p["scaler_n_samples_seen"])
         sc.n_features_in_ = n_feat
         gamma = float(p["gamma"])
-        svc = SVC(kernel="rbf", C=float(p["C"]), gamma=gamma, probability=True, random_state=obj.random_state)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", FutureWarning)
+            svc = SVC(kernel="rbf", C=float(p["C"]), gamma=gamma, probability=True, random_state=obj.random_state)
         dual = np.ascontiguousarray(p["dual_coef"], dtype=np.float64)
         intercept = np.ascontiguousarray(p["intercept"], dtype=np.float64)
         svc.support_ = np.ascontiguousarray(p["support"], dtype=np.int32)

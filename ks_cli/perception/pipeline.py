@@ -263,6 +263,7 @@ def perceive(
     planes = peel_planes(cloud, params.plane_threshold, params.plane_iterations, params.max_planes,
                          params.plane_stop_fraction, params.seed, min_extent=params.plane_min_extent,
                          min_fraction=params.plane_min_fraction, max_sample=params.ransac_sample,
+                         connect_radius=params.cluster_tolerance,
                          viewpoint=vp, up=up)
     ti = choose_table(planes, len(cloud), up, params.table_max_tilt_deg, params.plane_min_fraction)
     table = planes[ti]

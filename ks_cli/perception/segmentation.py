@@ -91,6 +91,8 @@ def _inplane_extent(points: np.ndarray, normal: np.ndarray) -> np.ndarray:
     a = np.cross(normal, [1.0, 0.0, 0.0] if abs(normal[0]) < 0.9 else [0.0, 1.0, 0.0])
     a /= np.linalg.norm(a)
     b = np.cross(normal, a)
+    if len(points) > 5000:
+        points = points[:: len(points) // 5000 + 1]
     uv = np.stack([points @ a, points @ b], axis=1)
     uv = uv - uv.mean(axis=0)
     if len(uv) < 3:
@@ -139,6 +141,7 @@ def peel_planes(
     min_extent: float = 0.25,
     min_fraction: float = 0.05,
     max_sample: int = 10_000,
+    connect_radius: float = 0.012,
     viewpoint: np.ndarray | None = None,
     up: np.ndarray | None = None,
 ) -> list[Plane]:
@@ -146,9 +149,10 @@ def peel_planes(
 
     Each RANSAC plane is refitted by least squares on its inliers and its inliers re-selected
     with the refitted plane (PCL's optimise-coefficients step). Peeling stops when fewer than
-    ``stop_fraction`` of the points remain, or when the next plane is smaller than ``min_extent``
-    (m, along either in-plane axis: an object face, not a table or wall) or holds fewer than
-    ``min_fraction`` of the points. Normals point toward ``up`` when given, else toward
+    ``stop_fraction`` of the points remain, or when the largest connected piece (links shorter
+    than ``connect_radius``) of the next plane's inliers is smaller than ``min_extent`` (m, along
+    either in-plane axis: an object face or a slice through coplanar objects, not a table or
+    wall), or the plane holds fewer than ``min_fraction`` of the points. Normals point toward ``up`` when given, else toward
     ``viewpoint`` (default: the frame's origin, the sensor of a raw cloud).
 
     Parameters
@@ -184,8 +188,15 @@ def peel_planes(
         refit = _orient(refit, up, False) if up is not None else _orient(refit, vp, True)
         model = _orient(model, refit[:3], False)
         extent = _inplane_extent(sub[inl], refit[:3])
-        if i > 0 and (min(extent) < min_extent or inl.size < min_fraction * n_total):
-            break
+        if i > 0:
+            # a further plane must be one contiguous surface (a wall, the floor), not a slice through
+            # several objects that happen to be coplanar within the threshold
+            from ks_cli.perception.clustering import euclidean_clusters
+
+            comp = euclidean_clusters(sub[inl], connect_radius, 1)
+            largest = _inplane_extent(sub[inl[comp == 0]], refit[:3])
+            if min(largest) < min_extent or inl.size < min_fraction * n_total:
+                break
         planes.append(Plane(refit, remaining[inl], model, extent))
         remaining = np.delete(remaining, inl)
     return planes

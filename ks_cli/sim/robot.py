@@ -220,7 +220,7 @@ def _hand_body_xml(hand: HandConfig, geom: HandGeometry, p: str, pos: np.ndarray
             ]
             if k == len(chain) - 1:
                 lines += [
-                    f'{ind}  <geom name="{p}{FINGERS[f]}_pad" type="box" pos="{_f(geom.pad_pos[f])}" size="{_f(geom.pad_half_size)}" '
+                    f'{ind}  <geom name="{p}{FINGERS[f]}_pad" type="{geom.pad_shape}" pos="{_f(geom.pad_pos[f])}" size="{_f(geom.pad_half_size)}" '
                     f'mass="0.001" friction="{_f(geom.pad_friction)}" condim="4" solref="{_f(geom.pad_solref)}" {pad_col} '
                     f'rgba="0.9 0.5 0.1 1"/>',
                     f'{ind}  <site name="{p}{FINGERS[f]}_pad" pos="{_f(geom.pad_point[f])}" size="0.003" group="{g}"/>',
@@ -568,3 +568,44 @@ class RobotHandles:
         jr = np.zeros((3, self.model.nv))
         mujoco.mj_jacSite(self.model, data, jp, jr, site)
         return np.vstack([jp[:, self.arm_dof], jr[:, self.arm_dof]])
+
+
+def compile_model(xml: str) -> tuple[Any, Any]:
+    """Compile MJCF text into ``(MjModel, MjData)``; a MuJoCo error becomes a `KsError`."""
+    import mujoco
+
+    try:
+        model = mujoco.MjModel.from_xml_string(xml)
+    except ValueError as exc:
+        raise KsError(f"MuJoCo rejected the generated model: {exc}") from None
+    return model, mujoco.MjData(model)
+
+
+def build_robot(hand: HandConfig, fragments: tuple[MjcfFragment, ...] | list[MjcfFragment] = (), *,
+                arm: bool = True, timestep: float = 0.001, name_prefix: str = "",
+                base_pos: tuple[float, float, float] = (0.0, 0.0, 0.0),
+                base_quat_wxyz: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0),
+                **assemble_kwargs: Any) -> tuple[Any, Any, RobotHandles]:
+    """Assemble the robot (or, with ``arm=False``, the hand alone with its palm at ``base_pos``)
+    with extra fragments, compile it and resolve its handles: ``(model, data, handles)``.
+
+    The arm starts at `ks_cli.control.kinematics.PANDA_HOME` and the hand at its nominal posture,
+    servo targets equal to the posture (``mj_forward`` applied).
+    """
+    import mujoco
+
+    from ks_cli.control.kinematics import PANDA_HOME
+    from ks_cli.sim.mjcf import assemble
+
+    if arm:
+        robot = robot_fragment(hand, base_pos=base_pos, base_quat_wxyz=base_quat_wxyz, name_prefix=name_prefix)
+    else:
+        robot = hand_fragment(hand, base_pos=base_pos, base_quat_wxyz=base_quat_wxyz, name_prefix=name_prefix)
+    xml = assemble([robot, *fragments], timestep=timestep, **assemble_kwargs)
+    model, data = compile_model(xml)
+    handles = RobotHandles(model, robot_layout(hand, name_prefix), arm=arm)
+    if arm:
+        handles.set_arm_q(data, PANDA_HOME)
+    handles.set_hand_theta(data, hand.nominal)
+    mujoco.mj_forward(model, data)
+    return model, data, handles

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -32,6 +32,7 @@ from ks_cli.control.grasp import (
     grasp_matrix,
     object_wrench,
     squeeze_for_wrench,
+    to_contact_frames,
 )
 from ks_cli.control.ik import axis_angle_mat, dls_step, mat_to_quat, pose_error, quat_to_mat, slerp_quat
 from ks_cli.control.mapping import (
@@ -62,6 +63,7 @@ class SynergyReference:
     t : (N,) normalised reference times in [0, 1]; mu : (N, k); sigma : (N, k, k) (GMR).
     tau_grasp : normalised time at which the grasp closes (end of the grasp phase).
     tau_pre : normalised time of the pre-grasp (start of the grasp closure).
+    tau_manip : normalised time at which the manipulation ends (before the release).
     e_grasp : (k,) the demonstrated grasp end-point (the mapping's prior).
     kmp_params : keyword arguments of `ks_cli.learning.kmp.KMP`.
     label : the object class the reference was learnt for.
@@ -75,6 +77,7 @@ class SynergyReference:
     sigma: np.ndarray
     tau_pre: float
     tau_grasp: float
+    tau_manip: float
     e_grasp: np.ndarray
     kmp_params: dict[str, Any] = field(default_factory=dict)
     label: str = ""
@@ -103,9 +106,11 @@ def reference_from_model(model: Any, label: str, source: str = "model") -> Syner
     sigma = np.asarray(r.sigma, dtype=float)[:, :k, :k]
     ph = dict(r.phases)
     tau_pre, tau_g = ph.get("grasp", (0.25, 0.5))
+    tau_m = ph.get("manipulate", (tau_g, 0.8))[1]
     return SynergyReference(joints=tuple(model.joints), E=np.asarray(model.synergies.matrix_, dtype=float),
                             theta0=np.asarray(model.synergies.nominal_, dtype=float), t=np.asarray(r.t, dtype=float),
                             mu=mu, sigma=sigma, tau_pre=float(tau_pre), tau_grasp=float(tau_g),
+                            tau_manip=float(max(tau_m, tau_g + 0.05)),
                             e_grasp=np.asarray(r.e_g, dtype=float)[:k], label=str(r.name))
 
 
@@ -151,6 +156,8 @@ class EpisodeOptions:
     seed: int = 0
     log_rate: float = 100.0       # Hz of the recorded time series
     noise_scale: float = 1.0      # multiplies the tactile and depth noise
+    video_dir: str | None = None  # write PNG frames here (needs an OpenGL context, e.g. MUJOCO_GL=egl)
+    video_fps: float = 20.0
 
 
 @dataclass
@@ -182,19 +189,27 @@ def min_jerk(u: float) -> float:
 
 @dataclass
 class _Move:
-    """A palm motion from (p0, q0) to (p1, q1) (quaternions w-first) over ``duration`` seconds,
-    optionally rotating about a world pivot (the held object's centre)."""
+    """A palm motion from (p0, q0) to (p1, q1) (quaternions w-first) over ``duration`` seconds.
+
+    With ``offset`` (a palm-frame vector from the palm to the held object's centre) the object's
+    centre moves on the straight line while the hand turns about it (no swing of the object)."""
 
     p0: np.ndarray
     q0: np.ndarray
     p1: np.ndarray
     q1: np.ndarray
     duration: float
+    offset: np.ndarray | None = None
 
     def at(self, t: float) -> tuple[np.ndarray, np.ndarray, float]:
         u = t / max(self.duration, MIN_JERK_EPS)
         s = min_jerk(u)
-        return self.p0 + s * (self.p1 - self.p0), quat_to_mat(slerp_quat(self.q0, self.q1, s)), u
+        R = quat_to_mat(slerp_quat(self.q0, self.q1, s))
+        if self.offset is None:
+            return self.p0 + s * (self.p1 - self.p0), R, u
+        c0 = self.p0 + quat_to_mat(self.q0) @ self.offset
+        c1 = self.p1 + quat_to_mat(self.q1) @ self.offset
+        return c0 + s * (c1 - c0) - R @ self.offset, R, u
 
 
 def _rotate_about(p_palm: np.ndarray, R_palm: np.ndarray, pivot: np.ndarray, Rz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -246,14 +261,23 @@ class Episode:
         except ValueError as exc:  # a config that yields an invalid model
             raise KsError(f"cannot build the simulation model ({exc})", cfg.source) from None
         self.data = mujoco.MjData(self.model)
+        if self.mech is not None:
+            self.mech.bind(self.model)
         self.h = RobotHandles(self.model, robot_layout(hand))
+        self._dkin = mujoco.MjData(self.model)
+        self._jp = np.zeros((3, self.model.nv))
+        self._jr = np.zeros((3, self.model.nv))
         self.geom = hand_geometry(hand)
         self.tactile = TactileArray.from_hand(
             self.model, self.h.pad_geoms, hand, seed=int(self.rng.integers(2 ** 31)),
             rate_hz=cfg.tactile.sample_rate, latency_s=cfg.tactile.latency,
             noise_std_n=cfg.tactile.noise_std * self.noise_scale)
         self.obj_body = self.model.body(cfg.object.kind).id
+        from ks_cli.sim.mechanics import BreakageMonitor
+
+        self.breakage = BreakageMonitor(self.model, self.obj_body, cfg.object.force_limit)
         self.grasp_idx = np.array([FINGER_ORDER.index(f) for f in cfg.grasp.fingers])
+        self.grip_rows = np.array([i for i, f in enumerate(cfg.grasp.fingers) if f != "thumb"])
         self.spec = T.object_spec(cfg, self.layout.mass, self.layout.friction)
         self.target_spec = T.CATALOGUE[cfg.target.kind]
         self.n_sub = max(1, int(round(1.0 / (cfg.sim.control_rate * cfg.sim.timestep))))
@@ -265,12 +289,18 @@ class Episode:
 
     # ---------------------------------------------------------------- kinematics of commands
     def _palm_fk(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        from ks_cli.control.kinematics import panda_fk, panda_jacobian
+        """Palm pose (world) and its arm Jacobian (6, 7) at the arm posture ``q`` (the commanded
+        posture, on a kinematics-only copy of the model's data)."""
+        import mujoco
 
-        Tf = panda_fk(q)
-        Tp = Tf @ self.geom.palm_in_flange
-        J = panda_jacobian(q, tool=self.geom.palm_in_flange[:3, 3])
-        return Tp[:3, 3] + self.base, Tp[:3, :3], J
+        dk = self._dkin
+        dk.qpos[self.h.arm_qpos] = q
+        mujoco.mj_kinematics(self.model, dk)
+        mujoco.mj_comPos(self.model, dk)
+        site = self.h.palm_site
+        mujoco.mj_jacSite(self.model, dk, self._jp, self._jr, site)
+        J = np.vstack([self._jp[:, self.h.arm_dof], self._jr[:, self.h.arm_dof]])
+        return dk.site_xpos[site].copy(), dk.site_xmat[site].reshape(3, 3).copy(), J
 
     def _ik_to(self, p: np.ndarray, R: np.ndarray, q0: np.ndarray, iters: int = 300) -> np.ndarray:
         q = q0.copy()
@@ -314,11 +344,19 @@ class Episode:
                           seed=int(self.rng.integers(2 ** 31)))
         mujoco.mj_forward(self.model, self.data)
         points, _ = cam.capture(self.data)
-        result = perceive(points, classifier=self.classifier, seed=int(self.opt.seed) % (2 ** 31))
+        from ks_cli.perception.pipeline import PerceptionParams
+
+        trained = (getattr(self.classifier, "training_config_", None) or {}).get("perception")
+        params = PerceptionParams.from_dict(trained) if trained else PerceptionParams()
+        params = replace(params, seed=int(self.opt.seed) % (2 ** 31))
+        try:
+            result = perceive(points, params, self.classifier, viewpoint=np.asarray(pc.camera_position, dtype=float))
+        except KsError as exc:
+            raise _Fail(f"perception failed: {exc}") from None
         objs = list(result.objects)
         want, tgt = self.cfg.object.kind, self.cfg.target.kind
 
-        def pick(label: str, near: np.ndarray | None = None):
+        def pick(label: str):
             cands = [o for o in objs if o.label == label]
             if not cands:
                 return None
@@ -360,9 +398,16 @@ class Episode:
             "fingertip_force", "friction_margin", "force_target", "squeeze", "object_pos", "object_quat", "poured")}
         self._log = log
         self._next_log = 0.0
+        self._step_count = 0
+        self.contact = np.zeros((len(self.grasp_idx), 3))
+        self._video = None
+        self._next_frame = 0.0
+        self.video_frames = 0
+        self.video_note = ""
+        if self.opt.video_dir:
+            self._open_video()
         self.phase = "perceive"
         self.metrics: dict[str, Any] = {}
-        self._peak_true = 0.0
         self._broken = False
         self._dropped = False
         self._slip_events = 0
@@ -397,6 +442,10 @@ class Episode:
         self.metrics["sim_time"] = float(d.time)
         self.metrics["wall_time"] = wall
         self.metrics["real_time_factor"] = float(d.time) / max(wall, 1e-9)
+        if self.opt.video_dir:
+            self.metrics["video_frames"] = self.video_frames
+            if self.video_note:
+                self.metrics["video_note"] = self.video_note
         pinfo = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in perception.items()}
         return EpisodeResult(success=bool(success), reason=reason, metrics=self.metrics, series=series,
                              perception=pinfo, wall_time=wall, sim_time=float(d.time))
@@ -418,7 +467,7 @@ class Episode:
         self.e_open = mp.squeeze(-clearance)
         e_m = manipulation_via_points(mp, cfg.manipulation.kind, np.asarray(cfg.manipulation.synergy_delta))
         self.e_manip = e_m
-        via_t = np.array([ref.tau_pre, ref.tau_grasp, 1.0])
+        via_t = np.array([ref.tau_pre, ref.tau_grasp, ref.tau_manip])
         via_e = np.vstack([self.e_open, mp.e_grasp, e_m])
         self.plan = SynergyPlan(ref, via_t, via_e)
         # grasp frame
@@ -427,26 +476,46 @@ class Episode:
         u_p = tips[others].mean(axis=0) - tips[0]
         n_p = np.array([0.0, 0.0, 1.0])
         obj = np.asarray(per["object_pos"], dtype=float).copy()
-        if style == "top":
-            obj[2] += cfg.grasp.grasp_height
-        else:
-            obj[2] += cfg.grasp.grasp_height
-        self.obj_est = obj
-        u_w, n_w = T.grasp_axes(style, obj, per.get("long_axis"))
-        # of the two opposite opposition axes, take the one nearer to the home wrist orientation
+        self.obj_est = obj.copy()
+        obj[2] += cfg.grasp.grasp_height
+        u_w0, n_w0 = T.grasp_axes(style, obj, per.get("long_axis"))
+        # candidate grasp frames: both senses of the opposition axis (and, for a side grasp, of
+        # the palm normal), nearest to the home wrist orientation first; the first whose key
+        # poses the arm reaches is taken
         _, R_home, _ = self._palm_fk(self.q_home)
-        best = None
-        for sgn in (1.0, -1.0):
-            R = T.grasp_rotation(u_p, n_p, sgn * u_w, n_w)
-            ang = np.arccos(np.clip((np.trace(R_home.T @ R) - 1) / 2, -1, 1))
-            if best is None or ang < best[0]:
-                best = (ang, R)
-        self.R_grasp = best[1]
-        self.p_grasp = obj - self.R_grasp @ mp.center_palm
-        approach_dir = n_w if style == "top" else -n_w   # top: from above; side: from the palm side
-        self.approach_dir = approach_dir
-        self.p_pre = self.p_grasp - approach_dir * cfg.motion.approach_height if style == "top" else \
-            self.p_grasp - n_w * (-1.0) * 0.0 - u_w * cfg.motion.approach_height
+        cands = []
+        for su in (1.0, -1.0):
+            for sn in ((1.0, -1.0) if style == "side" else (1.0,)):
+                R = T.grasp_rotation(u_p, n_p, su * u_w0, sn * n_w0)
+                ang = float(np.arccos(np.clip((np.trace(R_home.T @ R) - 1) / 2, -1, 1)))
+                cands.append((ang, R, sn * n_w0))
+        cands.sort(key=lambda c: c[0])
+        clear = None
+        last: _Fail | None = None
+        for _, R, n_w in cands:
+            self.R_grasp = R
+            # keep every finger link clear of the table: raise the grasp if the lowest link would
+            # dip below the table top (the thumb's tip reaches deepest)
+            clear = self._table_clearance(obj, [self.e_open, mp.e_grasp, mp.squeeze(0.01)])
+            g = obj + np.array([0.0, 0.0, max(0.0, 0.004 - clear)])
+            self.p_grasp = g - R @ mp.center_palm
+            self.n_w = n_w
+            # approach along the palm normal: from above (top grasp) or from the side (side grasp)
+            self.p_pre = self.p_grasp - n_w * cfg.motion.approach_height
+            try:
+                self.q_pre = self._ik_to(self.p_pre, R, self.q_home)
+                self.q_grasp = self._ik_to(self.p_grasp, R, self.q_pre)
+                if cfg.task == "ketchup":
+                    self._pour_reachable(per)
+                last = None
+                break
+            except _Fail as exc:
+                last = exc
+        if last is not None:
+            raise last
+        self.grasp_raise = float(max(0.0, 0.004 - clear))
+        # the object's centre in the palm frame once grasped (the controller's estimate)
+        self.obj_in_palm_est_planned = self.R_grasp.T @ (self.obj_est - self.p_grasp)
         # receptacle
         per_t = np.asarray(per["target_pos"], dtype=float)
         if cfg.task == "egg":
@@ -459,9 +528,34 @@ class Episode:
             self.rim_z = T.tray_rim_height(per_t, self.target_spec)
         self.target_est = per_t
         self.target_yaw_est = float(per["target_yaw"])
-        # check that every key pose is reachable before moving
-        self.q_pre = self._ik_to(self.p_pre, self.R_grasp, self.q_home)
-        self.q_grasp = self._ik_to(self.p_grasp, self.R_grasp, self.q_pre)
+
+    def _pour_reachable(self, per: dict[str, Any]) -> None:
+        """The inverted bottle above the plate must be reachable with this grasp frame."""
+        tgt = np.asarray(per["target_pos"], dtype=float)
+        table = self.layout.object_pos[2] - self.spec.half_height
+        c = np.array([tgt[0], tgt[1], table + self.cfg.motion.carry_height])
+        off = self.R_grasp.T @ (self.obj_est - self.p_grasp)
+        q = self.q_grasp
+        for ang in np.deg2rad(np.linspace(0.0, self.cfg.manipulation.rotate_deg, 5)):
+            R = axis_angle_mat(self.n_w, ang) @ self.R_grasp
+            q = self._ik_to(c - R @ off, R, q)
+
+    def _table_clearance(self, obj: np.ndarray, postures: list[np.ndarray]) -> float:
+        """Smallest height (m) of any hand link capsule above the table, hand at the grasp pose."""
+        from ks_cli.control.kinematics import hand_link_frames
+
+        table = self.layout.object_pos[2] - self.spec.half_height
+        low = np.inf
+        for e in postures:
+            th = posture(e, self.ref.E, self.ref.theta0, self.hand.lower, self.hand.upper)
+            frames = hand_link_frames(self.hand, th, self.geom)
+            for chain in self.geom.chains:
+                for link in chain:
+                    Tl = frames[link.name]
+                    pts = link.capsule @ Tl[:3, :3].T + Tl[:3, 3]
+                    z = (pts - self.mapping.center_palm) @ self.R_grasp.T[:, 2] + obj[2] - link.radius
+                    low = min(low, float(z.min()))
+        return low - table
 
     # ---------------------------------------------------------------- execution
     def _execute(self) -> tuple[bool, str]:
@@ -480,7 +574,6 @@ class Episode:
         p_lift = self.p_grasp + up * mo.lift_height
         self._move("lift", self.p_grasp, self.R_grasp, p_lift, self.R_grasp, held=True, speed=mo.speed * 0.6)
         # carry: object above the receptacle at carry height
-        obj_off = self.obj_est - self.p_grasp          # object centre relative to the palm (world)
         table = self.layout.object_pos[2] - self.spec.half_height
         if cfg.task == "egg":
             yaw_goal = self._egg_yaw_goal()
@@ -490,37 +583,37 @@ class Episode:
         carry_obj = np.array([self.place_xy[0], self.place_xy[1], table + mo.carry_height])
         if cfg.task == "ketchup":
             carry_obj = np.array([self.place_xy[0], self.place_xy[1] - 0.02, table + mo.carry_height])
-        p_carry = carry_obj - obj_off
-        self._move("carry", p_lift, self.R_grasp, p_carry, self.R_grasp, held=True)
+        # carry; the egg is turned about the vertical on the way so that its long axis lies along a
+        # chamber diagonal (it only fits that way)
+        R_carry = Rz_align @ self.R_grasp
+        p_carry = carry_obj - R_carry @ self.obj_in_palm_est
+        self._move("carry", p_lift, self.R_grasp, p_carry, R_carry, held=True)
         # manipulate
-        p_m, R_m = p_carry, self.R_grasp
+        p_m, R_m = p_carry, R_carry
         if cfg.task == "egg":
-            p_m, R_m = _rotate_about(p_carry, self.R_grasp, carry_obj, Rz_align)
-            self._move("manipulate", p_carry, self.R_grasp, p_m, R_m, held=True, tau=(ref.tau_grasp, 1.0),
+            Rz = axis_angle_mat([0, 0, 1], -np.deg2rad(cfg.manipulation.rotate_deg))
+            R_m = Rz @ R_carry
+            p_m = carry_obj - R_m @ self.obj_in_palm_est
+            self._move("manipulate", p_carry, R_carry, p_m, R_m, held=True, tau=(ref.tau_grasp, ref.tau_manip),
                        duration=max(cfg.manipulation.duration, 0.2))
         elif cfg.task == "ketchup":
             p_m, R_m = self._pour(p_carry, carry_obj)
         else:
             self._run_phase_hold("manipulate", max(cfg.manipulation.duration, 0.05))
-        # place
+        # place: lower the object to just above the receptacle's rim (ketchup: back on the table)
         if cfg.task == "egg":
-            obj_now = carry_obj
-            place_obj = np.array([self.place_xy[0], self.place_xy[1], self.rim_z + self.spec.half_extents[1]
-                                  + mo.place_height])
+            place_obj = np.array([self.place_xy[0], self.place_xy[1],
+                                  self.rim_z + self.spec.half_extents[1] + mo.place_height])
         elif cfg.task == "grape":
-            obj_now = carry_obj
             place_obj = np.array([self.place_xy[0], self.place_xy[1], self.rim_z + mo.place_height])
         else:
-            obj_now = carry_obj
-            place_obj = np.array([self.layout.object_pos[0], self.layout.object_pos[1],
-                                  self.layout.object_pos[2] + 0.004]) if False else \
-                np.array([self.place_xy[0], self.place_xy[1] - 0.02, table + mo.carry_height])
-        p_place = p_m + (place_obj - obj_now)
+            place_obj = np.array([carry_obj[0], carry_obj[1], table + self.spec.half_height + mo.place_height])
+        p_place = p_m + (place_obj - carry_obj)
         self._move("place", p_m, R_m, p_place, R_m, held=True, speed=mo.speed * 0.5)
         self._release()
         p_ret = p_place + np.array([0.0, 0.0, 1.0]) * mo.approach_height
         if style == "side":
-            p_ret = p_place - (self.R_grasp @ np.array([0.0, 0.0, 1.0])) * 0.06 + np.array([0, 0, 0.05])
+            p_ret = p_place - self.n_w * mo.approach_height + np.array([0.0, 0.0, 0.03])
         self._move("retreat", p_place, R_m, p_ret, R_m, speed=mo.speed)
         self._run_phase_hold("done", 0.5 if cfg.task != "ketchup" else 0.2, hold_hand=True)
         return self._evaluate()
@@ -547,18 +640,25 @@ class Episode:
         return p_carry, self.R_grasp
 
     def _squeeze_pour(self, p: np.ndarray, R: np.ndarray) -> None:
-        """Ketchup: squeeze along the synergy until the poured amount is in range (tactile) or for a
-        fixed squeeze (open loop)."""
-        cfg = self.cfg
-        man = cfg.manipulation
-        goal = 0.5 * (man.target_min + man.target_max)
-        t_end = self.data.time + man.duration
-        self._mode = "pour"
-        while self.data.time < t_end:
-            poured = self.mech.poured(self.model, self.data) if self.mech else 0.0
-            if self.opt.tactile and poured >= goal:
-                break
-            self._control_step("manipulate", p, R, tau=1.0, held=True)
+        """Ketchup: squeeze index and middle against the thumb along the synergy.
+
+        Tactile: the regulator raises the grip force to the pour force (``force_max``) and holds
+        it for ``manipulation.duration``, then returns to the grip window. Open loop: the hand
+        follows the KMP reference to the squeeze via-point e_m and back (a fixed synergy squeeze).
+        """
+        man = self.cfg.manipulation
+        ref = self.ref
+        t0 = self.data.time
+        ramp = 0.3
+        while self.data.time - t0 < man.duration + ramp:
+            t = self.data.time - t0
+            if self.opt.tactile:
+                self._mode = "pour" if t < man.duration else "hold"
+                tau = ref.tau_grasp
+            else:
+                u = min_jerk(t / ramp) if t < man.duration else 1.0 - min_jerk((t - man.duration) / ramp)
+                tau = ref.tau_grasp + u * (ref.tau_manip - ref.tau_grasp)
+            self._control_step("manipulate", p, R, tau=tau, held=True)
         self._mode = "hold"
 
     # ---------------------------------------------------------------- phase helpers
@@ -567,8 +667,9 @@ class Episode:
         speed = speed or self.cfg.motion.speed
         dist = float(np.linalg.norm(np.asarray(p1) - np.asarray(p0)))
         ang = float(np.arccos(np.clip((np.trace(np.asarray(R0).T @ np.asarray(R1)) - 1) / 2, -1, 1)))
-        dur = duration if duration is not None else max(1.875 * dist / speed, ang / 1.2, 0.3)
-        mv = _Move(np.asarray(p0, float), mat_to_quat(R0), np.asarray(p1, float), mat_to_quat(R1), dur)
+        dur = duration if duration is not None else max(1.875 * dist / speed, 1.875 * ang / 1.5, 0.3)
+        off = getattr(self, "obj_in_palm_est", None) if held else None
+        mv = _Move(np.asarray(p0, float), mat_to_quat(R0), np.asarray(p1, float), mat_to_quat(R1), dur, off)
         t0 = self.data.time
         while True:
             t = self.data.time - t0
@@ -631,6 +732,7 @@ class Episode:
                     break
             self._control_step("grasp", p, R, tau=ref.tau_grasp)
         self._mode = "hold"
+        self.obj_in_palm_est = self.obj_in_palm_est_planned
         # the object's pose relative to the palm at the grasp (for drop detection)
         from ks_cli.control.ik import quat_to_mat as _q2m
 
@@ -679,17 +781,18 @@ class Episode:
             e_base = self.e_open
         else:
             e_base = e_ref
+        if mode in ("grip", "hold", "pour", "release") or d.time >= self._next_log:
+            self.contact = self._contact_frame_forces(rd)
         if self.opt.tactile and mode in ("grip", "hold", "pour"):
             f_w = 0.0
             if held and mode != "grip":
-                f_w = self._wrench_need(accel)
+                if self._step_count % 5 == 0 or not hasattr(self, "_f_wrench"):
+                    self._f_wrench = self._wrench_need(accel)
+                f_w = self._f_wrench
             if mode == "pour":
                 f_w = max(f_w, self._pour_force_target())
-            self.s = self.regulator.update(rd[self.grasp_idx], self.dt_c, f_wrench=f_w)
-            self.s = float(np.clip(self.s, -0.01, 0.03))
-        elif not self.opt.tactile and mode == "pour":
-            # open loop: the fixed squeeze synergy of the pour via-point
-            self.s = self.cfg.grasp.open_loop_squeeze + self._pour_open_loop_extra()
+            self.s = self.regulator.update(self.contact, self.dt_c, f_wrench=f_w, grip=self.grip_rows)
+            self.s = float(np.clip(self.s, -0.01, 0.06))
         if mode in ("grip", "hold", "pour", "release"):
             e = e_base + self.mapping.squeeze_direction * (self.s / max(self.mapping.aperture_rate, 1e-9))
         else:
@@ -700,15 +803,71 @@ class Episode:
         h.set_hand_ctrl(d, self.theta_cmd)
         for _ in range(self.n_sub):
             mujoco.mj_step(m, d)
-            if self.mech is not None:
-                self.mech.step(m, d)
+        if self.mech is not None:
+            self.mech.step(m, d, self.dt_c)
         self._check_state()
-        self._monitor(phase, held)
+        self._step_count = getattr(self, "_step_count", 0) + 1
+        if self._step_count % 2 == 0:
+            self._monitor(phase, held)
         if d.time >= self._next_log:
             self._record(phase, e_ref, tau_now)
             self._next_log += 1.0 / self.opt.log_rate
+        if self._video is not None and d.time >= self._next_frame:
+            self._frame()
+            self._next_frame += 1.0 / self.opt.video_fps
         if d.time > cfg.sim.max_duration:
             raise _Fail(f"episode exceeded max_duration {cfg.sim.max_duration:g} s")
+
+    def _object_centre_estimate(self) -> np.ndarray:
+        """Where the controller believes the object's centre is (world): the perceived pose until
+        the grasp, then the grasp centre carried by the palm."""
+        if not hasattr(self, "obj_in_palm_est"):
+            return self.obj_est
+        Rp = self.data.site_xmat[self.h.palm_site].reshape(3, 3)
+        return self.data.site_xpos[self.h.palm_site] + Rp @ self.obj_in_palm_est
+
+    def _contact_frame_forces(self, reading: np.ndarray) -> np.ndarray:
+        """Sensor readings of the grasping pads re-expressed in estimated contact frames.
+
+        The 3-axis reading (pad frame) is rotated to the world with the pad's pose (hand
+        kinematics) and split along the estimated contact normal, the direction from the pad to
+        the object's estimated centre (the surface normal of a round object): rows
+        ``[F_n, |F_t|, 0]``. A pad touching with its edge or tip then still gets a meaningful
+        friction cone.
+        """
+        from ks_cli.sim.tactile import pad_to_world
+
+        gi = self.grasp_idx
+        fw = pad_to_world(self.data, self.h.pad_geoms[gi], reading[gi])
+        pads = self.data.site_xpos[self.h.pad_sites[gi]]
+        normals = self._object_centre_estimate()[None, :] - pads
+        return to_contact_frames(fw, normals)
+
+    def _open_video(self) -> None:
+        import mujoco
+
+        try:
+            self._video = mujoco.Renderer(self.model, 360, 480)
+        except Exception as exc:  # no OpenGL context: headless without EGL/OSMesa
+            self._video = None
+            self.video_note = f"video skipped: no OpenGL context ({type(exc).__name__}: {exc})"
+            return
+        from pathlib import Path
+
+        Path(self.opt.video_dir).mkdir(parents=True, exist_ok=True)
+        self._cam = mujoco.MjvCamera()
+        self._cam.lookat[:] = [0.5, 0.0, 0.85]
+        self._cam.distance, self._cam.azimuth, self._cam.elevation = 1.2, 150.0, -25.0
+        self._vopt = mujoco.MjvOption()
+        self._vopt.geomgroup[:] = 1
+
+    def _frame(self) -> None:
+        import matplotlib.image as mpimg
+
+        self._video.update_scene(self.data, self._cam, self._vopt)
+        img = self._video.render()
+        mpimg.imsave(f"{self.opt.video_dir}/frame_{self.video_frames:05d}.png", img)
+        self.video_frames += 1
 
     def _wrench_need(self, accel: np.ndarray | None) -> float:
         """Normal force per contact (N) that the object's weight and inertia need (pinv(G) w)."""
@@ -722,42 +881,37 @@ class Episode:
     def _pour_force_target(self) -> float:
         return self.mech.squeeze_force_target if self.mech else 0.0
 
-    def _pour_open_loop_extra(self) -> float:
-        return self.mech.open_loop_squeeze if self.mech else 0.0
-
     def _check_state(self) -> None:
         d = self.data
         if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))) or np.max(np.abs(d.qvel)) > 1e4:
             raise _Fail(f"unstable simulation (non-finite or diverging state at t = {d.time:.3f} s)")
 
     def _monitor(self, phase: str, held: bool) -> None:
-        """Breakage, drops, slip events and friction margins."""
-        from ks_cli.sim.tactile import pad_contact_forces, world_to_pad
+        """Breakage, drops, slip events and friction margins (ground truth, not the sensors)."""
+        from ks_cli.sim.tactile import pad_contact_forces
 
         d = self.data
-        f_world, _, n = pad_contact_forces(self.model, d, self.h.pad_geoms)
-        true = world_to_pad(d, self.h.pad_geoms, f_world)
-        peak = float(np.max(np.abs(true[:, 0])))
-        self._peak_true = max(self._peak_true, peak)
-        if self.mech is not None and self.mech.contact_peak is not None:
-            peak = max(peak, self.mech.contact_peak(self.model, d))
-        if peak > self.cfg.object.force_limit and not self._broken:
+        force = self.breakage.update(self.model, d)
+        if self.breakage.broken and not self._broken:
             self._broken = True
             self.metrics["broken_at"] = float(d.time)
-            self.metrics["broken_force"] = peak
+            self.metrics["broken_force"] = force
             if self.cfg.task in ("egg", "grape"):
                 raise _Fail(f"{self.cfg.object.kind} {'crushed' if self.spec.soft else 'broken'}: contact force "
-                            f"{peak:.2f} N > limit {self.cfg.object.force_limit:g} N at t = {d.time:.2f} s")
+                            f"{force:.2f} N > limit {self.cfg.object.force_limit:g} N at t = {d.time:.2f} s")
         if held:
             gi = self.grasp_idx
-            mg = friction_margin(true[gi], self.layout.friction)
+            f_world, _, _ = pad_contact_forces(self.model, d, self.h.pad_geoms[gi])
+            pads = d.site_xpos[self.h.pad_sites[gi]]
+            true = to_contact_frames(f_world, d.xpos[self.obj_body][None, :] - pads)
+            mg = friction_margin(true, self.layout.friction)
             if np.any(np.isfinite(mg)):
                 self._margins.append(float(np.nanmin(mg)))
             slipping = bool(np.any(np.nan_to_num(mg, nan=1.0) < 0.0))
             if slipping and not self._slipping:
                 self._slip_events += 1
             self._slipping = slipping
-            self._held_forces.append(true[gi, 0].copy())
+            self._held_forces.append(true[:, 0].copy())
             palm_p = d.site_xpos[self.h.palm_site]
             Rp = d.site_xmat[self.h.palm_site].reshape(3, 3)
             rel = Rp.T @ (d.xpos[self.obj_body] - palm_p)
@@ -777,24 +931,29 @@ class Episode:
         L["synergy_ref"].append(e_ref.copy())
         L["synergy_ref_std"].append(self.plan.std(tau))
         L["fingertip_force"].append(self.reading.copy())
-        L["friction_margin"].append(friction_margin(self.reading, self.cfg.object.friction))
+        mg = np.full(5, np.nan)
+        mg[self.grasp_idx] = friction_margin(self.contact, self.cfg.object.friction)
+        L["friction_margin"].append(mg)
         L["force_target"].append(getattr(getattr(self, "regulator", None), "target_", 0.0))
         L["squeeze"].append(self.s)
         L["object_pos"].append(d.xpos[self.obj_body].copy())
         L["object_quat"].append(d.xquat[self.obj_body].copy())
-        L["poured"].append(self.mech.poured(self.model, d) if self.mech else 0.0)
+        L["poured"].append(self.mech.poured() if self.mech else 0.0)
 
     # ---------------------------------------------------------------- evaluation
     def _summary_metrics(self) -> dict[str, Any]:
         out: dict[str, Any] = {"broken": self._broken, "dropped": self._dropped, "slip_events": self._slip_events,
-                               "peak_contact_force": self._peak_true}
+                               "peak_object_force": float(self.breakage.peak_force)}
         if self._held_forces:
-            F = np.array(self._held_forces)
-            active = F[F > 0.05]
-            out["grip_force_peak"] = float(F.max())
-            out["grip_force_mean"] = float(active.mean()) if active.size else 0.0
-            out["grip_force_p05"] = float(np.percentile(active, 5)) if active.size else 0.0
-            out["grip_force_p95"] = float(np.percentile(active, 95)) if active.size else 0.0
+            F = np.array(self._held_forces)              # (T, n) contact-normal forces while held
+            grip = F[:, self.grip_rows].mean(axis=1)     # fingers opposing the thumb
+            grip = grip[grip > 0.05]
+            out["grip_force_peak"] = float(grip.max()) if grip.size else 0.0
+            out["grip_force_mean"] = float(grip.mean()) if grip.size else 0.0
+            out["grip_force_p05"] = float(np.percentile(grip, 5)) if grip.size else 0.0
+            out["grip_force_p95"] = float(np.percentile(grip, 95)) if grip.size else 0.0
+            out["fingertip_force_peak"] = float(F.max())
+            out["thumb_force_mean"] = float(F[:, 0][F[:, 0] > 0.05].mean()) if np.any(F[:, 0] > 0.05) else 0.0
         if self._margins:
             out["min_friction_margin"] = float(np.min(self._margins))
         return out
@@ -807,8 +966,11 @@ class Episode:
             return False, "object broken"
         if cfg.task == "egg":
             chambers = T.chamber_centres_world(self.layout.target_pos, self.layout.target_yaw, self.target_spec)
-            ok, dist, i = T.egg_success(pos, chambers, T.tray_rim_height(self.layout.target_pos, self.target_spec),
+            bottom = _lowest_point(self.model, d, self.obj_body)
+            ok, dist, i = T.egg_success(pos, bottom, chambers,
+                                        T.tray_rim_height(self.layout.target_pos, self.target_spec),
                                         cfg.success.place_tolerance)
+            self.metrics["egg_sink"] = float(T.tray_rim_height(self.layout.target_pos, self.target_spec) - bottom)
             self.metrics["place_error"] = dist
             self.metrics["chamber"] = i
             if not ok:
@@ -820,7 +982,7 @@ class Episode:
             if not ok:
                 return False, f"grape not in the bowl ({r * 100:.1f} cm from its axis, z {pos[2]:.3f} m)"
             return True, "grape placed in the bowl"
-        poured = self.mech.poured(self.model, d) if self.mech else 0.0
+        poured = self.mech.poured() if self.mech else 0.0
         self.metrics["poured_g"] = poured
         man = cfg.manipulation
         if not (man.target_min <= poured <= man.target_max):
@@ -828,33 +990,22 @@ class Episode:
         return True, f"poured {poured:.1f} g"
 
 
+def _lowest_point(model: Any, data: Any, body: int) -> float:
+    """Lowest world z (m) of an ellipsoid / sphere body's first geom (its support height)."""
+    g = int(np.flatnonzero(np.asarray(model.geom_bodyid) == body)[0])
+    R = data.geom_xmat[g].reshape(3, 3)
+    size = model.geom_size[g]
+    if int(model.geom_type[g]) == 4:      # ellipsoid: support function along -z
+        return float(data.geom_xpos[g][2] - np.sqrt(np.sum((R[2, :] * size) ** 2)))
+    return float(data.geom_xpos[g][2] - size[0])
+
+
 def _yaw_axis(yaw: float) -> np.ndarray:
     return np.array([np.cos(yaw), np.sin(yaw), 0.0])
 
 
-# ------------------------------------------------------------------------------ mechanisms
-class _Mechanism:
-    """Task-specific mechanism (the ketchup bottle's squeeze and pour)."""
-
-    body_xml: str | None = None
-    fragment: Any = None
-    squeeze_force_target: float = 0.0
-    open_loop_squeeze: float = 0.0
-    contact_peak = None
-
-    def step(self, model: Any, data: Any) -> None:
-        return None
-
-    def poured(self, model: Any, data: Any) -> float:
-        return 0.0
-
-
-def _mechanics_for(cfg: TaskConfig, layout: T.SceneLayout) -> _Mechanism | None:
-    if cfg.task != "ketchup":
-        return None
-    from ks_cli.sim.ketchup import KetchupMechanism
-
-    return KetchupMechanism(cfg, layout)
+def _mechanics_for(cfg: TaskConfig, layout: T.SceneLayout) -> T.KetchupMechanism | None:
+    return T.KetchupMechanism(cfg, layout) if cfg.task == "ketchup" else None
 
 
 # ------------------------------------------------------------------------------ trials

@@ -4,7 +4,8 @@
 (upright, random yaw) and a jittered camera pose; `render_scene` ray-casts it with
 `ks_cli.sim.camera.DepthCamera` and returns the cloud in the robot base frame with per-point
 instance ids, the ground-truth object poses and which objects are unoccluded.
-`simulate_scenes` does both ``n`` times from one seed (deterministic).
+`simulate_scenes` does both ``n`` times from one seed (deterministic); `thin_scene` makes a small
+copy for shipping.
 """
 
 from __future__ import annotations
@@ -178,24 +179,37 @@ def simulate_scenes(n: int, seed: int, config: SceneConfig = SceneConfig(), prog
     return scenes
 
 
-def thin_scene(scene: RenderedScene, voxel: float = 0.003, table_margin: float = 0.05,
-               seed: int = 0) -> RenderedScene:
-    """A smaller copy for shipping: voxel-thinned (one point per ``voxel`` cell, m), floor dropped,
-    table points kept only within ``table_margin`` (m, horizontally) of an object's footprint."""
+def _one_per_cell(pts: np.ndarray, idx: np.ndarray, voxel: float, rng: np.random.Generator) -> np.ndarray:
+    if voxel <= 0 or idx.size == 0:
+        return idx
+    idx = idx[rng.permutation(idx.size)]
+    cells = np.floor(pts[idx] / voxel).astype(np.int64)
+    _, first = np.unique(cells, axis=0, return_index=True)
+    return idx[first]
+
+
+def thin_scene(scene: RenderedScene, voxel: float = 0.004, table_margin: float = 0.03, seed: int = 0,
+               far_voxel: float = 0.008) -> RenderedScene:
+    """A smaller copy for shipping.
+
+    The floor is dropped; object points and table points within ``table_margin`` (m,
+    horizontally) of an object's footprint are thinned to one random point per ``voxel`` cell;
+    the rest of the table to one point per ``far_voxel`` cell (it stays the dominant plane).
+    The grids are anchored at the frame's origin, so a pipeline voxel grid with the same cell
+    sees the same occupied object cells as on the full cloud.
+    """
     pts = scene.points.astype(np.float64)
-    keep = scene.instance != -2
+    table = scene.instance == -1
+    near = np.zeros(len(pts), dtype=bool)
     if scene.positions.size:
         d = np.linalg.norm(pts[:, None, :2] - scene.positions[None, :, :2], axis=2)
         radii = np.array([CATALOGUE[lab].footprint_radius if lab in CATALOGUE else 0.1 for lab in scene.labels])
         near = np.any(d <= radii[None, :] + table_margin, axis=1)
-        keep &= (scene.instance >= 0) | near
-    idx = np.flatnonzero(keep)
-    if voxel > 0 and idx.size:
-        rng = np.random.default_rng(seed)
-        idx = idx[rng.permutation(idx.size)]
-        cells = np.floor(pts[idx] / voxel).astype(np.int64)
-        _, first = np.unique(cells, axis=0, return_index=True)
-        idx = np.sort(idx[first])
+    rng = np.random.default_rng(seed)
+    parts = [_one_per_cell(pts, np.flatnonzero(table & near), voxel, rng),
+             _one_per_cell(pts, np.flatnonzero(table & ~near), far_voxel, rng)]
+    parts += [_one_per_cell(pts, np.flatnonzero(scene.instance == k), voxel, rng) for k in range(len(scene.labels))]
+    idx = np.sort(np.concatenate(parts))
     return RenderedScene(scene.points[idx], scene.instance[idx], list(scene.names), list(scene.labels),
                          scene.positions.copy(), scene.quats.copy(), scene.unoccluded.copy(),
                          scene.camera_pose.copy(), scene.intrinsics)

@@ -5,7 +5,9 @@
   a 52 mm chamber lying down: "inserted with minor clockwise orientation such that the axis of
   the egg gets aligned with the chamber"), with the small synergy change of the manipulation
   via-point, and release it into the chamber. Success: the egg rests within ``place_tolerance``
-  (horizontal) of a chamber centre, below the tray's rim, never broken, never dropped on the way.
+  (horizontal) of a chamber centre with its lowest point below the tray's rim (a lying 57 mm egg
+  sinks into a 52 mm chamber and rests on its walls, as in a real tray), never broken, never
+  dropped on the way.
 * ``ketchup``: grasp the standing bottle in the middle (side grasp), carry it over the plate,
   invert it (180 degrees), squeeze index and middle against the thumb to pour, turn it back and
   put it down. Success: the poured amount lands within ``[target_min, target_max]`` (g), the
@@ -154,11 +156,14 @@ def tray_rim_height(target_pos: np.ndarray, spec: ObjectSpec) -> float:
     return float(target_pos[2] + spec.half_extents[2])
 
 
-def egg_success(egg_pos: np.ndarray, chambers: np.ndarray, rim_z: float, tol: float) -> tuple[bool, float, int]:
-    """(in a chamber within ``tol`` horizontally and below the rim, distance (m), chamber index)."""
+def egg_success(egg_pos: np.ndarray, egg_bottom: float, chambers: np.ndarray, rim_z: float,
+                tol: float) -> tuple[bool, float, int]:
+    """Whether the egg rests in a chamber: its centre within ``tol`` (horizontally) of a chamber
+    centre and its lowest point below the tray's rim (sunk into the chamber, resting on its floor
+    or walls). Returns (success, horizontal distance (m), chamber index)."""
     dxy = np.linalg.norm(chambers[:, :2] - egg_pos[:2], axis=1)
     i = int(np.argmin(dxy))
-    return bool(dxy[i] <= tol and egg_pos[2] < rim_z), float(dxy[i]), i
+    return bool(dxy[i] <= tol and egg_bottom < rim_z), float(dxy[i]), i
 
 
 def in_bowl(obj_pos: np.ndarray, bowl_pos: np.ndarray, spec: ObjectSpec) -> tuple[bool, float]:
@@ -167,3 +172,35 @@ def in_bowl(obj_pos: np.ndarray, bowl_pos: np.ndarray, spec: ObjectSpec) -> tupl
     rim = spec.size[0]
     top = bowl_pos[2] + spec.half_extents[2]
     return bool(r < rim * 0.85 and obj_pos[2] < top), r
+
+
+class KetchupMechanism:
+    """The squeezable bottle of the ketchup task and its pour model (`ks_cli.sim.mechanics`).
+
+    ``body_xml`` replaces the plain cylinder with the compliant-wall bottle; `bind` attaches the
+    `PourModel` to the compiled model; `step` advances the flow once per control step.
+    ``squeeze_force_target`` is the grip force the tactile regulator holds while pouring.
+    """
+
+    fragment = None
+
+    def __init__(self, cfg: TaskConfig, layout: SceneLayout) -> None:
+        from ks_cli.sim.mechanics import ketchup_body_xml
+
+        spec = object_spec(cfg, layout.mass, layout.friction)
+        self.body_xml = ketchup_body_xml(spec, cfg.object.kind, layout.object_pos, yaw_quat(layout.object_yaw))
+        self.name = cfg.object.kind
+        self.squeeze_force_target = float(cfg.grasp.force_max)
+        self.pour = None
+
+    def bind(self, model) -> None:
+        from ks_cli.sim.mechanics import PourModel
+
+        self.pour = PourModel(model, self.name)
+
+    def step(self, model, data, dt: float) -> None:
+        self.pour.update(model, data, dt)
+
+    def poured(self) -> float:
+        """Ketchup poured so far (g)."""
+        return float(self.pour.poured_g) if self.pour is not None else 0.0

@@ -1,0 +1,155 @@
+"""``ks evaluate-kernels``: model.h5 -> kernels.h5 + Table II + Fig. 4-like PNG."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from ks_cli.commands._common import console, force_option, json_option, out_option, print_json, seed_option
+from ks_cli.errors import KsError
+
+
+def _floats(value: Optional[str], option: str) -> tuple[float, ...] | None:
+    if value is None:
+        return None
+    try:
+        vals = tuple(float(v) for v in value.split(",") if v.strip())
+    except ValueError:
+        raise KsError(f"{option} must be comma-separated numbers, got {value!r}") from None
+    if not vals or any(not (v > 0) for v in vals):
+        raise KsError(f"{option} must be positive numbers, got {value!r}")
+    return vals
+
+
+def evaluate_kernels_cmd(
+    model_path: Path = typer.Argument(..., metavar="MODEL", help="Synergy model artifact (model.h5, from `ks fit`)."),
+    out: Path = out_option("kernels.h5", "Output kernel evaluation artifact (HDF5). Default: kernels.h5."),
+    png: Optional[Path] = typer.Option(None, "--png", help="Write the Fig. 4-like figure (PNG): actual vs predicted "
+                                                           "synergistic trajectories with the predicted covariance "
+                                                           "band, one column per kernel, three objects. Default: none."),
+    kernels: str = typer.Option("exponential,gaussian,cauchy", "--kernels",
+                                help="Comma-separated kernels (Eqs. C, D, E). Default: exponential,gaussian,cauchy."),
+    select: str = typer.Option("cv", "--select", help="Hyper-parameters: 'cv' (per held-out object, inner "
+                                                      "leave-one-object-out over the training objects on the grid) "
+                                                      "or 'given' (--length-scale, --lam, --alpha). Default: cv."),
+    length_scale: float = typer.Option(0.3, "--length-scale", help="Kernel length scale l for --select given "
+                                                                   "(normalised time units). Default: 0.3."),
+    lam: float = typer.Option(0.1, "--lam", help="KMP regulariser lambda for --select given (> 0; also used for the "
+                                                 "covariance). Default: 0.1."),
+    alpha: float = typer.Option(1.0, "--alpha", help="Cauchy mixing coefficient for --select given (> 0). "
+                                                     "Default: 1.0."),
+    grid_length_scale: Optional[str] = typer.Option(None, "--grid-length-scale", help="CV grid of l (comma-"
+                                                    "separated, normalised time). Default: 0.1,0.3,1.0."),
+    grid_lam: Optional[str] = typer.Option(None, "--grid-lam", help="CV grid of lambda. Default: 0.01,0.1,1.0."),
+    grid_alpha: Optional[str] = typer.Option(None, "--grid-alpha", help="CV grid of the Cauchy alpha. "
+                                                                        "Default: 0.5,2.0."),
+    lam_cov: Optional[float] = typer.Option(None, "--lam-cov", help="Covariance regulariser of Eq. 2 (scales the "
+                                                                    "predicted band only). Default: calibrated per "
+                                                                    "fold so the predicted covariance matches the "
+                                                                    "training reference's."),
+    via_var: float = typer.Option(1e-4, "--via-var", help="Variance of the adaptation via-/end-points (pre-shape, "
+                                                          "grasp, manipulation end, final posture) in e units squared. "
+                                                          "Default: 1e-4."),
+    components: Optional[int] = typer.Option(None, "--components", help="GMM components of the leave-one-out "
+                                                                        "training references. Default: the model's "
+                                                                        "pooled reference count."),
+    objects: Optional[str] = typer.Option(None, "--objects", help="Comma-separated held-out objects. Default: every "
+                                                                  "object class of the model."),
+    figure_objects: Optional[str] = typer.Option(None, "--figure-objects", help="The three objects of the figure. "
+                                                 "Default: cube_m,sphere_m,cylinder_m when present."),
+    seed: int = seed_option(),
+    force: bool = force_option(),
+    as_json: bool = json_option(),
+) -> None:
+    """Evaluate the exponential, Gaussian and Cauchy kernels (Table II): leave-one-object-out KMP adapted to the
+    held-out object by via-/end-points from its demonstrations, scored with R and rMSE against its GMR reference
+    (held-out) and on its own reference (training)."""
+    from ks_cli.artifacts import check_output, input_record
+    from ks_cli.commands.fit import parse_list
+    from ks_cli.io.kernel_evaluation import save_kernel_evaluation
+    from ks_cli.io.synergy_model import load_synergy_model
+    from ks_cli.learning.evaluation import evaluate_kernels
+
+    check_output(out, force)
+    if png is not None:
+        check_output(png, force)
+    if select not in ("cv", "given"):
+        raise KsError(f"--select must be 'cv' or 'given', got {select!r}")
+    for name, v in (("--length-scale", length_scale), ("--lam", lam), ("--alpha", alpha), ("--via-var", via_var)):
+        if not (v > 0):
+            raise KsError(f"{name} must be positive, got {v}")
+    if lam_cov is not None and not (lam_cov > 0):
+        raise KsError(f"--lam-cov must be positive, got {lam_cov}")
+    if components is not None and components < 1:
+        raise KsError(f"--components must be >= 1, got {components}")
+    grid = {}
+    for key, val, opt in (("length_scale", grid_length_scale, "--grid-length-scale"),
+                          ("lam", grid_lam, "--grid-lam"), ("alpha", grid_alpha, "--grid-alpha")):
+        g = _floats(val, opt)
+        if g is not None:
+            grid[key] = g
+    klist = parse_list(kernels) or []
+    model = load_synergy_model(model_path)
+    from rich.progress import Progress
+
+    try:
+        with Progress(console=console, transient=True, disable=as_json) as prog:
+            task = prog.add_task("evaluating kernels", total=None)
+            ev = evaluate_kernels(
+                model, klist, select=select,
+                given={"length_scale": length_scale, "lam": lam, "alpha": alpha} if select == "given" else None,
+                grid=grid or None, n_components=components, via_var=via_var, lam_cov=lam_cov, objects=parse_list(objects), seed=seed,
+                progress=lambda msg: prog.update(task, description=msg))
+    except KsError as exc:
+        raise KsError(f"{model_path}: {exc}") from None
+    ev.config.update({"stage": "evaluate-kernels", "png": None if png is None else str(png)})
+    save_kernel_evaluation(out, ev, inputs=[input_record(model_path)], seed=seed, force=force)
+    if png is not None:
+        from ks_cli.plots.kernels import plot_kernel_figure
+
+        plot_kernel_figure(ev, png, objects=parse_list(figure_objects))
+    summary = {
+        "out": str(out), "png": None if png is None else str(png), "select": select, "objects": ev.objects,
+        "n_components": ev.n_components,
+        "table": {k: {"R_heldout": r.pooled["heldout_R"], "rmse_heldout": r.pooled["heldout_rmse"],
+                      "R_train": r.pooled["train_R"], "rmse_train": r.pooled["train_rmse"]}
+                  for k, r in ev.results.items()},
+        "params": {k: {o: p for o, p in zip(r.objects, r.params)} for k, r in ev.results.items()},
+        "per_object": {k: {o: {"R_heldout": float(r.r_heldout[f]), "rmse_heldout": float(r.rmse_heldout[f]),
+                               "R_train": float(r.r_train[f]), "rmse_train": float(r.rmse_train[f])}
+                           for f, o in enumerate(r.objects)} for k, r in ev.results.items()},
+    }
+    if as_json:
+        print_json(summary)
+        return
+    from rich.table import Table
+
+    names = list(ev.results)
+    table = Table(title=f"Table II: KMP vs GMR, leave-one-object-out over {len(ev.objects)} objects "
+                        f"(hyper-parameters: {select})")
+    table.add_column("")
+    for k in names:
+        table.add_column(k.capitalize(), justify="right")
+    for label, key, fmt in (("R (held-out)", "heldout_R", "{:.4f}"), ("rMSE (held-out)", "heldout_rmse", "{:.4f}"),
+                            ("R (training fit)", "train_R", "{:.4f}"), ("rMSE (training fit)", "train_rmse", "{:.4f}")):
+        table.add_row(label, *[fmt.format(ev.results[k].pooled[key]) for k in names])
+    console.print(table)
+    hp = Table(title="chosen hyper-parameters (most frequent over folds; lam_cov: median)")
+    for col in ("kernel", "length_scale", "lam", "alpha", "lam_cov"):
+        hp.add_column(col)
+    import numpy as np
+
+    for k in names:
+        ps = [tuple(sorted((a, b) for a, b in p.items() if a != "lam_cov")) for p in ev.results[k].params]
+        best = dict(max(set(ps), key=ps.count))
+        lcs = [p["lam_cov"] for p in ev.results[k].params if "lam_cov" in p]
+        hp.add_row(k, f"{best['length_scale']:g}", f"{best['lam']:g}", f"{best['alpha']:g}" if "alpha" in best else "-",
+                   f"{float(np.median(lcs)):.3g}" if lcs else "-")
+    console.print(hp)
+    console.print(f"wrote {out}" + (f" and {png}" if png is not None else ""))
+
+
+def register(app: typer.Typer) -> None:
+    app.command("evaluate-kernels")(evaluate_kernels_cmd)

@@ -1,0 +1,77 @@
+"""Figures and colour-coded clouds of a perception result (matplotlib, Agg backend)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ks_cli.perception.features import table_basis
+
+_PALETTE = np.array([
+    [0.89, 0.10, 0.11], [0.22, 0.49, 0.72], [0.30, 0.69, 0.29], [0.60, 0.31, 0.64], [1.00, 0.50, 0.00],
+    [0.65, 0.34, 0.16], [0.97, 0.51, 0.75], [0.10, 0.75, 0.80], [0.74, 0.74, 0.13], [0.40, 0.40, 0.90],
+])
+
+
+def segmentation_colors(result) -> np.ndarray:
+    """(M, 3) colours of ``result.cloud``: table grey, other planes dark grey, objects by cluster, rest pale."""
+    cols = np.full((len(result.cloud), 3), 0.85)
+    for i, p in enumerate(result.planes):
+        cols[p.inliers] = 0.5 if i == result.table_index else 0.3
+    lab = result.cluster_labels
+    obj = lab >= 0
+    cols[obj] = _PALETTE[lab[obj] % len(_PALETTE)]
+    return cols
+
+
+def _rect(o, basis, n, d):
+    """Footprint rectangle corners (5, 2) in table coordinates, and the object's top height."""
+    c = o.centroid
+    x, y = o.rotation[:, 0], o.rotation[:, 1]
+    ex = o.extent
+    corners = [c + sx * ex[0] / 2 * x + sy * ex[1] / 2 * y for sx, sy in ((1, 1), (-1, 1), (-1, -1), (1, -1), (1, 1))]
+    return np.array([p @ basis for p in corners])
+
+
+def plot_scene(result, path: str | Path) -> Path:
+    """Top-down view (on the table plane) and side view (height above the table) with boxes and labels."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n, d = result.table.coefficients[:3], result.table.coefficients[3]
+    basis = table_basis(n)
+    cloud = result.cloud
+    uv = cloud @ basis
+    h = cloud @ n + d
+    cols = segmentation_colors(result)
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(12, 5.5))
+    step = max(1, len(cloud) // 60000)
+    ax1.scatter(uv[::step, 0], uv[::step, 1], s=0.5, c=cols[::step], linewidths=0)
+    ax2.scatter(uv[::step, 0], h[::step], s=0.5, c=cols[::step], linewidths=0)
+    for i, o in enumerate(result.objects):
+        col = _PALETTE[i % len(_PALETTE)]
+        r = _rect(o, basis, n, d)
+        ax1.plot(r[:, 0], r[:, 1], "-", color=col, lw=1.2)
+        cu = o.centroid @ basis
+        ax1.plot(cu[0], cu[1], "+", color="k", ms=8)
+        conf = "" if not np.isfinite(o.confidence) else f" {o.confidence:.2f}"
+        ax1.text(cu[0], cu[1], f" {i}:{o.label}{conf}", fontsize=8)
+        lo, hi = r[:, 0].min(), r[:, 0].max()
+        ax2.plot([lo, hi, hi, lo, lo], [0, 0, o.extent[2], o.extent[2], 0], "-", color=col, lw=1.2)
+        ax2.text(cu[0], o.extent[2], f"{i}:{o.label}", fontsize=8, ha="center", va="bottom")
+    ax1.set_title("top view (table plane)")
+    ax1.set_xlabel("u (m)")
+    ax1.set_ylabel("v (m)")
+    ax1.set_aspect("equal", adjustable="datalim")
+    ax2.set_title("side view")
+    ax2.set_xlabel("u (m)")
+    ax2.set_ylabel("height above table (m)")
+    ax2.set_ylim(-0.05, max([0.1] + [o.extent[2] * 1.3 for o in result.objects]))
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
