@@ -423,7 +423,7 @@ def describe_artifact(path: str | Path) -> dict[str, Any]:
     def walk(group: Any) -> list[dict[str, Any]]:
         rows = []
         for key, item in group.items():
-            a = _read_attrs(item)
+            a = json.loads(json.dumps(_read_attrs(item), default=_json_default))
             if isinstance(item, h5py.Group):
                 rows.append({"name": key, "type": "group", "attrs": a, "children": walk(item)})
             else:

@@ -276,3 +276,19 @@ def test_mcap_fast_scan_equals_the_rosbags_decoder(tmp_path, monkeypatch):
         assert a.name == b.name == c.name and a.phases == b.phases == c.phases and a.object == b.object
         assert np.array_equal(a.t, b.t) and np.array_equal(a.q, b.q)
         assert np.array_equal(a.t, c.t) and np.array_equal(a.q, c.q)
+
+
+def test_unnamed_columns_match_by_position_or_are_refused(tmp_path, capsys):
+    import h5py
+
+    t = np.arange(20) / 10.0
+    good, bad = tmp_path / "unnamed.h5", tmp_path / "seven.h5"
+    with h5py.File(good, "w") as fh:
+        fh.create_dataset("data/demo_0/obs/qpos", data=signal(t))
+    with h5py.File(bad, "w") as fh:
+        fh.create_dataset("data/demo_0/obs/qpos", data=np.column_stack([signal(t), t]))
+    got, _ = run_ingest(tmp_path, str(good), "--rate", "10")
+    assert np.allclose(got[0].q, signal(got[0].t), atol=1e-3)
+    assert main(["ingest", str(bad), "--rate", "10", "--out", str(tmp_path / "x.h5")]) == 2
+    err = capsys.readouterr().err
+    assert str(bad) in err and "7 unnamed joint columns" in err

@@ -115,8 +115,9 @@ def read_robomimic(path: Path, *, rate: float, obs_key: str | None = None) -> li
                 tkey = next((k for k in TIME_KEYS if k in obs), None)
                 t = (np.asarray(obs[tkey][()], dtype=float).reshape(-1) if tkey
                      else np.arange(q.shape[0], dtype=float) / rate)
-                meta = {**{k: v for k, v in side.items() if k != "demos"}, **_attrs(data), **_attrs(g),
-                        **(side.get("demos", {}).get(name, {}) if isinstance(side.get("demos"), dict) else {})}
+                meta = {**{k: v for k, v in side.items() if k != "demos"},
+                        **(side.get("demos", {}).get(name, {}) if isinstance(side.get("demos"), dict) else {}),
+                        **_attrs(data), **_attrs(g)}
             except (OSError, ValueError, TypeError) as exc:
                 raise KsError(f"cannot read '{where}' ({exc})", path) from None
             if t.shape[0] != q.shape[0]:
