@@ -6,7 +6,7 @@ OUT ?= build/demo
 SAMPLE := sample_data
 
 .PHONY: all
-all: $(OUT)/demos.h5
+all: $(OUT)/demos.h5 $(OUT)/model.h5 $(OUT)/kernels.h5 $(OUT)/fig4.png $(OUT)/classifier.h5 $(OUT)/scene.h5
 	@echo "demo artifacts in $(OUT)/:"; ls -1 $(OUT)
 
 $(OUT):
@@ -17,3 +17,21 @@ $(OUT):
 DEMO_LOGS := $(wildcard $(SAMPLE)/demos/csv/*.csv $(SAMPLE)/demos/csv/*.json $(SAMPLE)/demos/bag/*/*)
 $(OUT)/demos.h5: $(DEMO_LOGS) pipelines/hand.toml | $(OUT)
 	$(KS) ingest $(SAMPLE)/demos/csv $(SAMPLE)/demos/bag --hand pipelines/hand.toml --rate 100 --out $@ --force
+
+# --- learning (issue 3): synergies + GMM/GMR references, then the kernel evaluation -----------
+$(OUT)/model.h5: $(OUT)/demos.h5 pipelines/hand.toml
+	$(KS) fit $< --hand pipelines/hand.toml --variance 0.85 --nominal config --components auto --points 100 --seed 0 --out $@ --force
+
+# kernels.h5 and fig4.png come from one run; fig4.png is written after kernels.h5
+$(OUT)/kernels.h5: $(OUT)/model.h5
+	$(KS) evaluate-kernels $< --kernels exponential,gaussian,cauchy --select cv --seed 0 --out $@ --png $(OUT)/fig4.png --force
+
+$(OUT)/fig4.png: $(OUT)/kernels.h5
+	@test -f $@ || $(KS) evaluate-kernels $(OUT)/model.h5 --select cv --seed 0 --out $(OUT)/kernels.h5 --png $@ --force
+
+# --- perception (issue 4): SVM from the shipped labelled clouds, then one test scene -------------
+$(OUT)/classifier.h5: $(SAMPLE)/clouds/train_dataset.h5 | $(OUT)
+	$(KS) train-svm $< --seed 0 --out $@ --force
+
+$(OUT)/scene.h5: $(SAMPLE)/clouds/scene_000.pcd $(SAMPLE)/clouds/scene_000_extrinsic.json $(OUT)/classifier.h5
+	$(KS) perceive $< --extrinsic $(SAMPLE)/clouds/scene_000_extrinsic.json --classifier $(OUT)/classifier.h5 --seed 0 --out $@ --ply $(OUT)/scene_segmentation.ply --png $(OUT)/scene.png --force

@@ -132,7 +132,7 @@ def test_kernel_closed_forms_and_bad_params():
 
 
 # ----------------------------------------------------------------------------- KMP
-def _reference(N=40, O=2, seed=0, velocity=False):
+def _reference(N=40, O=2, seed=0, velocity=False):  # noqa: E741
     rng = np.random.default_rng(seed)
     t = np.linspace(0, 1, N)
     k = O // 2 if velocity else O
@@ -146,7 +146,7 @@ def _reference(N=40, O=2, seed=0, velocity=False):
 def _dense_kmp(kmp: KMP, tq, lam, lam_cov, identity=False):
     """Eq. 2 by direct dense solves on the full matrices (no structure)."""
     t, mu, sigma = kmp.t_, kmp.mu_, kmp.sigma_
-    N, O = mu.shape
+    N, O = mu.shape  # noqa: E741
     K = kmp._assemble(t, t)
     S = np.zeros((N * O, N * O))
     for n in range(N):
@@ -200,11 +200,12 @@ def test_kmp_via_point_is_passed_and_far_prediction_unchanged():
 
 @pytest.mark.parametrize("velocity,lam_cov", [(False, None), (True, 5.0)])
 def test_kmp_incremental_update_equals_refit(velocity, lam_cov):
-    O = 4 if velocity else 2
+    O = 4 if velocity else 2  # noqa: E741
     t, mu, sigma = _reference(N=50, O=O, velocity=velocity, seed=7)
     kw = dict(kernel="cauchy", length_scale=0.1, lam=0.7, lam_cov=lam_cov, with_velocity=velocity, alpha=1.5)
     kmp = KMP(**kw).fit(t, mu, sigma)
-    kmp.predict([0.5], return_cov=True)   # factor the covariance system too
+    tq = np.linspace(0, 1, 33)
+    kmp.predict(tq, return_cov=True)      # factors the covariance system and caches the query blocks
     rng = np.random.default_rng(8)
     # replace, append, replace, append, replace, replace the appended one
     vt = np.array([0.0, 16.5 / 49, 25 / 49 + 0.002, 43.5 / 49, 1.0, 16.5 / 49 + 0.001])
@@ -215,8 +216,10 @@ def test_kmp_incremental_update_equals_refit(velocity, lam_cov):
     assert kmp.n_refactorizations_ == 0 and kmp._mean_solver.ops
     assert kmp.t_.shape[0] == 52 and kmp.n_via_points_ == 6
     ref = KMP(**kw).fit(kmp.t_, kmp.mu_, kmp.sigma_)
-    tq = np.linspace(0, 1, 33)
-    m1, c1 = kmp.predict(tq, return_cov=True)
+    m1, c1 = kmp.predict(tq, return_cov=True)              # cached base blocks + low-rank corrections
+    assert kmp._quad_cache is not None and kmp._quad_cache["tq"].shape == (33,)
+    np.testing.assert_allclose(kmp.predict(tq[::2], return_cov=True)[1], ref.predict(tq[::2], return_cov=True)[1],
+                               atol=1e-8)                  # other query times: no cache
     m2, c2 = ref.predict(tq, return_cov=True)
     np.testing.assert_allclose(m1, m2, atol=1e-8)
     np.testing.assert_allclose(c1, c2, atol=1e-8)
@@ -244,7 +247,7 @@ def test_kmp_bad_input():
 # ----------------------------------------------------------------------------- Eq. 3
 def test_fuse_equal_priorities_is_product_of_gaussians():
     rng = np.random.default_rng(9)
-    N, O = 5, 2
+    N, O = 5, 2  # noqa: E741
     refs = []
     for _ in range(3):
         A = rng.normal(size=(N, O, O))
@@ -274,3 +277,15 @@ def test_metrics_on_known_vectors():
     assert np.isclose(rmse(A, P), np.sqrt(0.5))
     with pytest.raises(KsError, match="shapes differ"):
         rmse(a, a[:3])
+
+
+def test_kmp_jitter_only_when_needed_and_recorded():
+    t = np.array([0.0, 0.0, 0.5, 1.0])            # a duplicated time with zero covariance: K + lam Sigma is singular
+    mu = np.array([[0.0], [0.0], [1.0], [0.5]])
+    sigma = np.zeros((4, 1, 1))
+    with pytest.warns(RuntimeWarning, match="jitter"):
+        kmp = KMP(length_scale=0.3, lam=1.0).fit(t, mu, sigma)
+    assert kmp.jitter_["mean"] > 0
+    assert np.all(np.isfinite(kmp.predict(np.linspace(0, 1, 5))))
+    ok = KMP(length_scale=0.3, lam=1.0).fit(t[1:], mu[1:], sigma[1:] + 0.01)
+    assert ok.jitter_ == {"mean": 0.0, "cov": 0.0}

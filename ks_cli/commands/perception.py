@@ -20,7 +20,7 @@ _CROP = typer.Option(None, "--crop-box", metavar="XMIN,YMIN,ZMIN,XMAX,YMAX,ZMAX"
 _PLANE_THR = typer.Option(0.007, "--plane-threshold", help="RANSAC plane inlier distance in metres; points lower "
                           "than this above the table are removed too.", min=0.0)
 _PLANE_IT = typer.Option(200, "--plane-iterations", help="RANSAC iterations per plane.", min=1)
-_RANSAC_SAMPLE = typer.Option(10000, "--ransac-sample", help="RANSAC scores hypotheses on this many random points "
+_RANSAC_SAMPLE = typer.Option(5000, "--ransac-sample", help="RANSAC scores hypotheses on this many random points "
                               "(0 = all); inliers are then taken from the whole cloud.", min=0)
 _MAX_PLANES = typer.Option(3, "--max-planes", help="Peel off up to N planes, largest first (table, floor, walls).", min=1)
 _STOP_FRAC = typer.Option(0.2, "--plane-stop-fraction", help="Stop peeling planes when fewer than this fraction "
@@ -213,7 +213,7 @@ def train_svm_cmd(
                 continue
             table = np.array([0.0, 0.0, 1.0, -(pts[:, 2].min() - params.plane_threshold)])
             X.append(cluster_features(pts, table, vp, normal_radius=params.normal_radius,
-                                      fpfh_radius=params.fpfh_radius))
+                                      fpfh_radius=params.fpfh_radius, fpfh_voxel=params.fpfh_voxel))
             y.append(label)
         X = np.asarray(X)
         source = "folder"

@@ -160,6 +160,15 @@ def squeeze_for_wrench(G: np.ndarray, wrench: np.ndarray, normals: np.ndarray, m
     return float(max(np.max(need), 0.0))
 
 
+def grip_weights(fingers: tuple[str, ...] | list[str]) -> np.ndarray:
+    """Weights w with ``grip = w . F_n`` = the grip force of a thumb-opposition grasp.
+
+    The thumb pushes against the sum of the opposing fingers; the grip force is the mean of the
+    two sides, ``(F_thumb + sum_f F_f) / 2`` (equal to either side when the grasp is balanced).
+    """
+    return np.full(len(fingers), 0.5) if "thumb" in fingers else np.full(len(fingers), 1.0 / len(fingers))
+
+
 @dataclass
 class RegulatorConfig:
     """Parameters of the tactile grip regulator (forces in N, gains per second)."""
@@ -186,7 +195,7 @@ class GripRegulator:
     ``f* = clip(max(force_min, f_wrench, max_i |F_t,i| / (mu (1 - m*))), force_min, f_top)``
 
     with ``f_top = min(force_max, safety * force_limit)``; ``s`` integrates the error between
-    ``f*`` and the grip force (the mean normal force of the chosen contacts), and backs off
+    ``f*`` and the grip force (`grip_weights`: the force squeezing the object), and backs off
     quickly when the strongest contact exceeds ``safety * force_limit``.
     """
 
@@ -226,16 +235,17 @@ class GripRegulator:
             Control period (s).
         f_wrench : float
             Normal force per contact that the current wrench needs (`squeeze_for_wrench`).
-        grip : int array, optional
-            Rows of ``forces`` whose mean normal force is the regulated grip force (default: all;
-            the runner passes the fingers opposing the thumb, since the thumb carries their sum).
+        grip : array (n,), optional
+            Weights of the contacts' normal forces in the regulated grip force (default: the
+            mean over all contacts). For a thumb-opposition grasp, `grip_weights` gives the
+            grip force: the force squeezing the object, the mean of the thumb's side and the
+            opposing fingers' side.
         """
         c = self.config
         f = np.atleast_2d(forces)
         self.target_ = self.force_target(f, f_wrench)
         fn = f[:, 0]
-        sel = fn if grip is None else fn[np.asarray(grip)]
-        level = float(np.mean(sel)) if len(sel) else 0.0
+        level = float(np.mean(fn)) if grip is None else float(np.dot(np.asarray(grip, dtype=float), fn))
         strongest = float(np.max(fn)) if len(fn) else 0.0
         err = self.target_ - level
         ceiling = c.safety * c.force_limit

@@ -29,7 +29,8 @@ Finger order everywhere: thumb, index, middle, ring, little (`FINGERS`).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -182,6 +183,19 @@ class HandGeometry:
     adapter_length: float
     adapter_mass: float
     joint_index: dict[str, int]
+    link_consts: tuple = field(default=(), repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        # per link: rot, rot @ K, rot @ K^2 (Rodrigues: R(a) = rot (I + sin a K + (1 - cos a) K^2))
+        consts = []
+        for chain in self.chains:
+            cc = []
+            for link in chain:
+                u = link.axis / np.linalg.norm(link.axis)
+                K = np.array([[0, -u[2], u[1]], [u[2], 0, -u[0]], [-u[1], u[0], 0]])
+                cc.append((link.rot, link.rot @ K, link.rot @ K @ K))
+            consts.append(tuple(cc))
+        object.__setattr__(self, "link_consts", tuple(consts))
 
 
 def _num(table: dict, key: str, default: float | list | None, where: str, source: str) -> np.ndarray:
@@ -210,11 +224,26 @@ def _rot_axis(axis: np.ndarray, angle: float) -> np.ndarray:
     return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * (K @ K)
 
 
+_GEOMETRY_CACHE: dict[int, tuple[HandConfig, HandGeometry]] = {}
+
+
 def hand_geometry(hand: HandConfig) -> HandGeometry:
     """Derive the simulated hand's links, pads and mount from ``hand.toml`` (see module doc).
 
-    Raises `KsError` naming the file when a needed table or value is missing or invalid.
+    The result is cached per `HandConfig` object (configs are frozen). Raises `KsError` naming
+    the file when a needed table or value is missing or invalid.
     """
+    hit = _GEOMETRY_CACHE.get(id(hand))
+    if hit is not None and hit[0] is hand:
+        return hit[1]
+    geom = _hand_geometry(hand)
+    if len(_GEOMETRY_CACHE) > 64:
+        _GEOMETRY_CACHE.clear()
+    _GEOMETRY_CACHE[id(hand)] = (hand, geom)
+    return geom
+
+
+def _hand_geometry(hand: HandConfig) -> HandGeometry:
     raw, src = hand.raw, hand.source
     needed = ("thumb_rotation", "thumb_flexion", "index", "middle", "ring", "little")
     missing = [j for j in needed if j not in hand.joints]
@@ -250,7 +279,7 @@ def hand_geometry(hand: HandConfig) -> HandGeometry:
     c_t = float(_num(tsim, "distal_coupling", 1.0, "thumb_sim", src))
     pad_half = _num(pads, "half_size", [0.0065, 0.009, 0.0025], "pads", src)
     pad_fric = _num(pads, "friction", [0.3, 0.003, 0.0001], "pads", src)
-    pad_solref = _num(pads, "solref", [0.005, 1.0], "pads", src)
+    pad_solref = _num(pads, "solref", [0.004, 1.0], "pads", src)
     adapter = float(_num(mount, "adapter_length", 0.02, "mount", src))
     adapter_mass = float(_num(mount, "adapter_mass", 0.1, "mount", src))
     roll = float(_num(mount, "roll", 0.0, "mount", src))
@@ -329,14 +358,18 @@ def _check_theta(hand: HandConfig, theta: np.ndarray) -> np.ndarray:
 def _chain_frames(geom: HandGeometry, theta: np.ndarray) -> list[list[np.ndarray]]:
     """Link frames (4, 4) in the palm frame for every chain, joint angles applied."""
     out = []
-    for chain in geom.chains:
-        T = np.eye(4)
+    for chain, consts in zip(geom.chains, geom.link_consts):
+        R = np.eye(3)
+        p = np.zeros(3)
         frames = []
-        for link in chain:
-            L = np.eye(4)
-            L[:3, :3] = link.rot @ _rot_axis(link.axis, link.coeff * theta[link.actuator])
-            L[:3, 3] = link.pos
-            T = T @ L
+        for link, (rot, rk, rk2) in zip(chain, consts):
+            a = link.coeff * float(theta[link.actuator])
+            p = p + R @ link.pos
+            R = R @ (rot + math.sin(a) * rk + (1.0 - math.cos(a)) * rk2)
+            T = np.zeros((4, 4))
+            T[:3, :3] = R
+            T[:3, 3] = p
+            T[3, 3] = 1.0
             frames.append(T)
         out.append(frames)
     return out
@@ -393,10 +426,13 @@ def fingertip_jacobian(hand: HandConfig, theta: np.ndarray, geom: HandGeometry |
     frames = _chain_frames(geom, theta)
     J = np.zeros((5, 3, hand.n_joints))
     for f, (chain, fr) in enumerate(zip(geom.chains, frames)):
-        p = fr[-1][:3, :3] @ geom.pad_point[f] + fr[-1][:3, 3]
-        for link, T in zip(chain, fr):
-            w = T[:3, :3] @ link.axis
-            J[f, :, link.actuator] += link.coeff * np.cross(w, p - T[:3, 3])
+        fr = np.array(fr)  # (L, 4, 4)
+        p = fr[-1, :3, :3] @ geom.pad_point[f] + fr[-1, :3, 3]
+        axes = np.array([link.axis for link in chain])
+        w = np.einsum("lij,lj->li", fr[:, :3, :3], axes)
+        cols = np.cross(w, p - fr[:, :3, 3])
+        for link, col in zip(chain, cols):
+            J[f, :, link.actuator] += link.coeff * col
     return J
 
 

@@ -155,7 +155,7 @@ def calibration_features(readings: np.ndarray, theta: np.ndarray) -> np.ndarray:
 
 
 def generate_calibration(hand: HandConfig, *, n_samples: int = 400, seed: int = 0, settle_s: float = 0.3,
-                         timestep: float = 0.001, squeeze_max: float = 0.15, tilt_max: float = 0.1,
+                         timestep: float = 0.001, squeeze_max: float = 0.3, tilt_max: float = 0.1,
                          noise_std_n: float | None = None) -> CalibrationData:
     """Press the simulated hand's pads against obstacles and record force, posture and current.
 
@@ -165,7 +165,8 @@ def generate_calibration(hand: HandConfig, *, n_samples: int = 400, seed: int = 
     servos are commanded ``theta_c + U(0, squeeze_max)`` rad; after ``settle_s`` the true pad
     forces (`ks_cli.sim.tactile.TactileArray.true_forces`), the joint angles and the currents
     ``actuator_force / (n K_m)`` are recorded; sensor noise (``noise_std_n``, default the
-    ``[tactile]`` value) is added to the readings.
+    ``[tactile]`` value) is added to the readings. A press whose pad force exceeds the sensor
+    range (an obstacle wedged against a pad's edge) is discarded and drawn again.
     """
     import mujoco
 
@@ -200,9 +201,16 @@ def generate_calibration(hand: HandConfig, *, n_samples: int = 400, seed: int = 
     n_steps = max(1, int(round(settle_s / timestep)))
     J = hand.n_joints
     readings = np.zeros((n_samples, 5, 3))
+    noisy = np.zeros((n_samples, 5, 3))
     theta = np.zeros((n_samples, J))
     current = np.zeros((n_samples, J))
-    for s in range(n_samples):
+    range_n = float(hand.raw.get("tactile", {}).get("range", 20.0))
+    s = 0
+    attempts = 0
+    while s < n_samples:
+        attempts += 1
+        if attempts > 5 * n_samples:
+            raise KsError("calibration: too many rejected samples (pad forces beyond the sensor range)")
         th_c = rng.uniform(lo, hi)
         frames = fingertip_frames(hand, th_c, geom)
         mujoco.mj_resetData(model, data)
@@ -210,10 +218,14 @@ def generate_calibration(hand: HandConfig, *, n_samples: int = 400, seed: int = 
         H.set_hand_theta(data, np.clip(th_c - 0.05, hand.lower, hand.upper))
         data.ctrl[H.hand_act] = np.clip(th_c + rng.uniform(0.0, squeeze_max, J), hand.lower, hand.upper)
         mujoco.mj_step(model, data, nstep=n_steps)
-        readings[s] = tact.true_forces(model, data)
+        f = tact.true_forces(model, data)
+        if not np.all(np.isfinite(f)) or np.linalg.norm(f, axis=1).max() > range_n:
+            continue  # an obstacle wedged against a pad's edge: not a calibration press
+        readings[s] = f
+        noisy[s] = f + (rng.normal(0.0, noise_std_n, f.shape) if noise_std_n > 0 else 0.0)
         theta[s] = H.hand_theta(data)
         current[s] = torques_to_currents(H.hand_torques(data), params)
-    noisy = readings + rng.normal(0.0, noise_std_n, readings.shape) if noise_std_n > 0 else readings.copy()
+        s += 1
     return CalibrationData(readings=noisy, theta=theta, current=current, true_readings=readings)
 
 

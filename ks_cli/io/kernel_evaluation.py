@@ -12,8 +12,9 @@ kernels/<kernel>/   objects (F,) str; R_heldout, rmse_heldout, R_train, rmse_tra
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 import numpy as np
 

@@ -29,11 +29,13 @@ velocity extension, see `ks_cli.learning.kmp`).
 from __future__ import annotations
 
 import itertools
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import numpy as np
 
+from ks_cli.learning._threads import single_threaded
 from ks_cli.learning._validation import LearningInputError, positive
 from ks_cli.learning.kernels import KERNEL_NAMES
 from ks_cli.learning.kmp import KMP
@@ -162,6 +164,7 @@ def _score(actual: np.ndarray, pred: np.ndarray) -> tuple[float, float]:
     return float(pearson_r(actual, pred)), float(rmse(actual, pred))
 
 
+@single_threaded
 def evaluate_kernels(model: SynergyModel, kernels: Sequence[str] = KERNEL_NAMES, *, select: str = "cv",
                      given: dict[str, float] | None = None, grid: dict[str, Sequence[float]] | None = None,
                      n_components: int | None = None, via_var: float = 1e-4, objects: Sequence[str] | None = None,
@@ -185,6 +188,8 @@ def evaluate_kernels(model: SynergyModel, kernels: Sequence[str] = KERNEL_NAMES,
     Returns
     -------
     KernelEvaluation
+
+    Runs single-threaded (`ks_cli.learning._threads`): every system here is small.
     """
     kernels = [str(k).strip().lower() for k in kernels]
     for k in kernels:

@@ -14,7 +14,7 @@ to every covariance's diagonal at every M-step (never silently increased).
 from __future__ import annotations
 
 import warnings
-from typing import Iterable, Sequence
+from collections.abc import Iterable, Sequence
 
 import numpy as np
 from scipy.linalg import solve_triangular
@@ -204,8 +204,8 @@ class GMM:
         self._m_step(X, resp)
         prev = -np.inf
         self.converged_ = False
-        it = 0
-        for it in range(1, int(self.max_iter) + 1):
+        n_iter = 0
+        for n_iter in range(1, int(self.max_iter) + 1):  # noqa: B007 (n_iter is read after the loop)
             lj = self._log_joint(X)
             norm = logsumexp(lj, axis=1)
             lb = float(norm.mean())
@@ -216,7 +216,7 @@ class GMM:
                 prev = lb
                 break
             prev = lb
-        self.n_iter_ = it
+        self.n_iter_ = n_iter
         self.lower_bound_ = prev
         if not self.converged_:
             warnings.warn(f"GMM EM did not converge in {self.max_iter} iterations; increase max_iter or tol",

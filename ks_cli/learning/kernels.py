@@ -15,7 +15,7 @@ The original KMP's kernel ``exp(-h d^2)`` is the Gaussian kernel with ``l = 1 / 
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 

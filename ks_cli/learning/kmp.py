@@ -27,7 +27,7 @@ Woodbury identity on the stored factor; both cost O((NO)^2 O).
 from __future__ import annotations
 
 import warnings
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 from scipy.linalg import LinAlgError, cho_factor, cho_solve, lu_factor, lu_solve, solve_triangular
@@ -38,6 +38,7 @@ from ks_cli.learning.kernels import KERNEL_NAMES, get_kernel
 _JITTER_START = 1e-12   # relative to the mean diagonal
 _JITTER_MAX = 1e-6
 _QUERY_CHUNK = 256
+_CACHE_ELEMENTS = 3e7   # query cross-kernels up to this size are predicted in one block and cached
 
 
 def _factor_spd(build: Callable[[], np.ndarray], what: str) -> tuple[np.ndarray, float]:
@@ -95,6 +96,7 @@ class _SPDSolver:
         self.n = self.n0
         self.ops: list[tuple] = []
         self.update_rank = 0
+        self.version = 0          # bumped whenever the base factor L changes
 
     # ---------------------------------------------------------------- solves
     def _solve(self, level: int, b: np.ndarray) -> np.ndarray:
@@ -115,12 +117,6 @@ class _SPDSolver:
         """``A^-1 b`` for b of shape (n,) or (n, r)."""
         return self._solve(len(self.ops), b)
 
-    def half_solve(self, b: np.ndarray) -> np.ndarray | None:
-        """``L^-1 b`` when A is exactly ``L L^T`` (no pending update), else None."""
-        if self.ops:
-            return None
-        return solve_triangular(self.L, b, lower=True, check_finite=False)
-
     # ---------------------------------------------------------------- updates
     def border(self, B: np.ndarray, C: np.ndarray) -> None:
         """Append rows/columns: the new matrix is ``[[A, B], [B^T, C]]``; B (n, m), C (m, m)."""
@@ -136,6 +132,7 @@ class _SPDSolver:
             L[n:, n:] = np.tril(Ls)
             self.L = L
             self.n0 = self.n = n + m
+            self.version += 1
             return
         Z = self.solve(B)
         Ls, jit = _chol_small(C - B.T @ Z, f"{self.what} (bordered block)")
@@ -143,6 +140,31 @@ class _SPDSolver:
         self.ops.append(("border", self.n, Z, Ls))
         self.n += m
         self.update_rank += m
+
+    def quad_update(self, Kc: np.ndarray, Q: np.ndarray, M: int, O: int) -> np.ndarray:  # noqa: E741
+        """Add the pending updates to base-level quadratic blocks.
+
+        Given ``Q`` (M, O, O), the diagonal O x O blocks of ``Kc[:, :n0] A_base^-1 Kc[:, :n0]^T``,
+        return those of ``Kc A^-1 Kc^T`` for the current (updated) matrix A; Kc (M O, n).
+        Woodbury levels subtract ``(k Z) cap^-1 (k Z)^T``, bordered levels add
+        ``(k_f Z - k_g) S^-1 (k_f Z - k_g)^T``; each costs O(M O n r).
+        """
+        n_cur = self.n0
+        for op in self.ops:
+            if op[0] == "border":
+                _, n_prev, Z, Ls = op
+                m = Ls.shape[0]
+                W = Kc[:, :n_prev] @ Z - Kc[:, n_prev:n_prev + m]          # (M O, m)
+                Y = cho_solve((Ls, True), W.T, check_finite=False)          # (m, M O)
+                Q = Q + np.einsum("mar,rmb->mab", W.reshape(M, O, m), Y.reshape(m, M, O))
+                n_cur = n_prev + m
+            else:
+                _, U, Z, cap = op
+                r = Z.shape[1]
+                kz = Kc[:, :n_cur] @ Z                                       # (M O, r)
+                Y = lu_solve(cap, kz.T, check_finite=False)                  # (r, M O)
+                Q = Q - np.einsum("mar,rmb->mab", kz.reshape(M, O, r), Y.reshape(r, M, O))
+        return Q
 
     def woodbury(self, U: np.ndarray, Cw: np.ndarray) -> None:
         """The new matrix is ``A + U Cw U^T``; U (n, r), Cw (r, r) symmetric and invertible with Cw^-1 = Cw."""
@@ -241,23 +263,26 @@ class KMP:
         return self._kfun(a, b, **self._kp)
 
     def _blocks(self, t1: np.ndarray, t2: np.ndarray) -> list[list[np.ndarray]]:
-        """Scalar Gram blocks G[p][q] (n1, n2), p, q in {position, velocity}."""
+        """Scalar Gram blocks G[p][q] (n1, n2), p, q in {position, velocity}.
+
+        The kernels are stationary, so ``k(t + dt, t' + dt) = k(t, t')`` and the four
+        finite-difference blocks of the original ``kernel_extend`` need three evaluations.
+        """
         k00 = self._k(t1, t2)
         if not self.with_velocity:
             return [[k00]]
         dt = self._dt
-        k_a = self._k(t1, t2 + dt)
-        k_b = self._k(t1 + dt, t2)
-        k_ab = self._k(t1 + dt, t2 + dt)
+        k_a = self._k(t1, t2 + dt)        # lag d - dt
+        k_b = self._k(t1 + dt, t2)        # lag d + dt
         k01 = (k_a - k00) / dt
         k10 = (k_b - k00) / dt
-        k11 = (k_ab - k_b - k_a + k00) / (dt * dt)
+        k11 = (2.0 * k00 - k_b - k_a) / (dt * dt)
         return [[k00, k01], [k10, k11]]
 
     def _assemble(self, t1: np.ndarray, t2: np.ndarray) -> np.ndarray:
         """Full block kernel matrix, shape (n1 O, n2 O), point-major ordering."""
         G = self._blocks(t1, t2)
-        O, k = self.n_outputs_, self._k_dims
+        O, k = self.n_outputs_, self._k_dims  # noqa: E741
         n1, n2 = t1.shape[0], t2.shape[0]
         K4 = np.zeros((n1, O, n2, O))
         for p, row in enumerate(G):
@@ -269,7 +294,7 @@ class KMP:
     def _system(self, lam: float, use_sigma: bool) -> np.ndarray:
         """``K + lam Sigma`` (or ``K + lam I``) on the current database."""
         A = self._assemble(self.t_, self.t_)
-        N, O = self.mu_.shape
+        N, O = self.mu_.shape  # noqa: E741
         if use_sigma:
             A4 = A.reshape(N, O, N, O)
             idx = np.arange(N)
@@ -289,7 +314,7 @@ class KMP:
             raise LearningInputError(f"{what} has no points")
         if mu.shape[0] != N:
             raise LearningInputError(f"{what}: {N} times but {mu.shape[0]} means")
-        O = mu.shape[1]
+        O = mu.shape[1]  # noqa: E741
         sigma = as_finite(sigma, f"{what} covariances", ndim=(2, 3))
         if sigma.ndim == 2:
             sigma = np.broadcast_to(sigma, (N, O, O)).copy()
@@ -319,7 +344,7 @@ class KMP:
         self._validate_params()
         self.n_outputs_ = None
         t, mu, sigma = self._check_database(t, mu, sigma, "reference")
-        O = mu.shape[1]
+        O = mu.shape[1]  # noqa: E741
         if self.with_velocity and O % 2:
             raise LearningInputError(f"with_velocity=True needs an even output dimension [e, de/dt], got O={O}")
         self.n_outputs_ = O
@@ -332,6 +357,7 @@ class KMP:
         self.n_refactorizations_ = 0
         self.jitter_ = {"mean": 0.0, "cov": 0.0}
         self._cov_solver = None
+        self._quad_cache = None
         self._factor_mean()
         return self
 
@@ -386,24 +412,54 @@ class KMP:
         if not return_cov:
             return mean
         solver = self._ensure_cov()
-        O = self.n_outputs_
+        O = self.n_outputs_  # noqa: E741
         N = self.t_.shape[0]
         cov = np.empty((M, O, O))
-        for s in range(0, M, _QUERY_CHUNK):
-            tc = tq[s:s + _QUERY_CHUNK]
+        n = N * O
+        chunk = M if M * O * n <= _CACHE_ELEMENTS else _QUERY_CHUNK
+        for s in range(0, M, chunk):
+            tc = tq[s:s + chunk]
             c = tc.shape[0]
             Ks = self._assemble(tc, self.t_)                       # (c O, N O)
             kss = self._assemble(tc, tc).reshape(c, O, c, O)[np.arange(c), :, np.arange(c), :]   # (c, O, O)
-            V = solver.half_solve(Ks.T)
-            if V is not None:
-                V3 = V.reshape(N * O, c, O)
-                quad = np.einsum("nca,ncb->cab", V3, V3)
-            else:
-                X = solver.solve(Ks.T).reshape(N * O, c, O)
-                quad = np.einsum("can,ncb->cab", Ks.reshape(c, O, N * O), X)
+            quad = solver.quad_update(Ks, self._base_quad(solver, tc, Ks, cache=chunk == M), c, O)
             blk = kss - quad
             cov[s:s + c] = (N / self._lam_cov) * 0.5 * (blk + np.swapaxes(blk, 1, 2))
         return mean, cov
+
+    def _base_quad(self, solver: _SPDSolver, tq: np.ndarray, Ks: np.ndarray, cache: bool) -> np.ndarray:
+        """Diagonal blocks of ``k0 A_base^-1 k0^T`` for the base columns k0 = Ks[:, :n0], shape (M, O, O).
+
+        From scratch this is one triangular solve with M O right-hand sides (O((N O)^2 M O)). When
+        the same query times were predicted before on the same base factor, the cached blocks are
+        corrected for the base columns whose kernel changed since (reference points replaced by
+        via-points at another time), at O((N O)^2 r) for r changed columns.
+        """
+        M, O, n0 = tq.shape[0], self.n_outputs_, solver.n0  # noqa: E741
+        K0 = Ks[:, :n0]
+        c = self._quad_cache
+        if (c is not None and c["solver"] is solver and c["version"] == solver.version
+                and c["tq"].shape == tq.shape and np.array_equal(c["tq"], tq)):
+            D = K0 - c["Ks"]
+            cols = np.flatnonzero(np.any(D != 0.0, axis=0))
+            Q = c["Q"].copy()
+            if cols.size:
+                r = cols.size
+                E = np.zeros((n0, r))
+                E[cols, np.arange(r)] = 1.0
+                G = cho_solve((solver.L, True), E, check_finite=False)      # A_base^-1 E_R, (n0, r)
+                DR = D[:, cols].reshape(M, O, r)
+                kG = (c["Ks"] @ G).reshape(M, O, r)
+                DG = (D[:, cols] @ G[cols, :]).reshape(M, O, r)
+                Q += (np.einsum("mar,mbr->mab", kG, DR) + np.einsum("mar,mbr->mab", DR, kG)
+                      + np.einsum("mar,mbr->mab", DG, DR))
+            return Q
+        V = solve_triangular(solver.L, K0.T, lower=True, check_finite=False).reshape(n0, M, O)
+        Q = np.einsum("nma,nmb->mab", V, V)
+        if cache:
+            self._quad_cache = {"solver": solver, "version": solver.version, "tq": tq.copy(), "Ks": K0.copy(),
+                                "Q": Q.copy()}
+        return Q
 
     # ================================================================ via-points
     def add_via_points(self, t: np.ndarray, mu: np.ndarray, sigma: np.ndarray,
@@ -455,7 +511,7 @@ class KMP:
         return out
 
     def _insert_one(self, tv: float, muv: np.ndarray, sv: np.ndarray, radius: float) -> None:
-        O = self.n_outputs_
+        O = self.n_outputs_  # noqa: E741
         N = self.t_.shape[0]
         dist = np.abs(self.t_ - tv)
         i = int(np.argmin(dist))
@@ -539,7 +595,7 @@ def fuse(references: Sequence[tuple[np.ndarray, np.ndarray]],
     if len(priorities) != len(references):
         raise LearningInputError(f"{len(references)} references but {len(priorities)} priorities")
     mu0 = as_finite(references[0][0], "reference means", ndim=2)
-    N, O = mu0.shape
+    N, O = mu0.shape  # noqa: E741
     Lam = np.zeros((N, O, O))
     eta = np.zeros((N, O))
     for j, ((mu, sig), gam) in enumerate(zip(references, priorities)):

@@ -9,11 +9,13 @@ Pure numerics (no files): `ks_cli.io.synergy_model` stores and loads it.
 from __future__ import annotations
 
 import warnings
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Iterable, Sequence
+from typing import Any
 
 import numpy as np
 
+from ks_cli.learning._threads import single_threaded
 from ks_cli.learning._validation import LearningInputError
 from ks_cli.learning.gmm import GMM, select_n_components
 from ks_cli.learning.kmp import KMP
@@ -201,6 +203,7 @@ def fit_reference(traj: SynergyTrajectories, idx: np.ndarray, name: str, *, with
         duration=float(np.mean(traj.durations[idx])), e_g=e_g, e_m=e_m, phases=phases)
 
 
+@single_threaded
 def fit_synergy_model(demos: Sequence, joints: Sequence[str], *, nominal: np.ndarray | None,
                       variance: float = 0.85, n_synergies: int | None = None, with_velocity: bool = False,
                       n_components: int | str = "auto", candidates: Iterable[int] = DEFAULT_CANDIDATES,

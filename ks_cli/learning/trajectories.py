@@ -13,8 +13,8 @@ The phase split of the paper: ``e_g`` is the grasp posture (coefficients at the 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Sequence
 
 import numpy as np
 
@@ -105,6 +105,11 @@ def _phase_bounds(phases: dict, t0: float, duration: float) -> np.ndarray:
     return np.clip(out, 0.0, 1.0)
 
 
+def _interp_rows(x: float, tau: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """Linear interpolation of every column of ``values`` (T, k) at normalised time ``x``."""
+    return np.array([np.interp(x, tau, values[:, j]) for j in range(values.shape[1])])
+
+
 def build_trajectories(demos: Sequence, synergies: Synergies, joints: Sequence[str],
                        n_samples: int = 100) -> SynergyTrajectories:
     """Map demonstrations to synergistic trajectories on a common normalised time grid.
@@ -159,12 +164,11 @@ def build_trajectories(demos: Sequence, synergies: Synergies, joints: Sequence[s
         bounds[i] = _phase_bounds(d.phases, float(t[0]), dur)
         gi = PHASES.index("grasp")
         mi = PHASES.index("manipulate")
-        interp = lambda x: np.array([np.interp(x, tau, E[i][:, j]) for j in range(k)])  # noqa: E731
         if np.isfinite(bounds[i, gi, 1]):
-            e_g[i] = interp(bounds[i, gi, 1])
+            e_g[i] = _interp_rows(bounds[i, gi, 1], tau, E[i])
         if np.all(np.isfinite(bounds[i, mi])):
-            e_m[i, 0] = interp(bounds[i, mi, 0])
-            e_m[i, 1] = interp(bounds[i, mi, 1])
+            e_m[i, 0] = _interp_rows(bounds[i, mi, 0], tau, E[i])
+            e_m[i, 1] = _interp_rows(bounds[i, mi, 1], tau, E[i])
         sizes[i] = np.asarray(d.object_size, dtype=float).reshape(3)
     return SynergyTrajectories(
         names=[str(d.name) for d in demos], objects=[str(d.object) or "unknown" for d in demos],

@@ -17,7 +17,8 @@ Features
   ``fill_ratio`` visible area over the rectangle's area (point density).
 * ``curvature_mean``, ``curvature_std``, ``curvature_p90``: surface variation l3/(l1+l2+l3) of
   each point's 12 nearest neighbours.
-* ``fpfh_00..32``: mean Fast Point Feature Histogram (Open3D), normals oriented toward the viewpoint.
+* ``fpfh_00..32``: mean Fast Point Feature Histogram (Open3D) of the cluster thinned to an 8 mm
+  grid, normals oriented toward the viewpoint.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-FEATURE_SET = "ks-cluster-features-v1"
+FEATURE_SET = "ks-cluster-features-v2"
 N_FPFH = 33
 FEATURE_NAMES: tuple[str, ...] = (
     "obb_extent_0", "obb_extent_1", "obb_extent_2",
@@ -109,10 +110,19 @@ def surface_variation(points: np.ndarray, k: int = 12, tree: cKDTree | None = No
     return w[:, 0] / np.maximum(w.sum(axis=1), 1e-18)
 
 
-def mean_fpfh(points: np.ndarray, viewpoint: np.ndarray, normal_radius: float, fpfh_radius: float) -> np.ndarray:
-    """Mean FPFH histogram (33,) of a cluster (Open3D), normals oriented toward ``viewpoint``."""
-    from ks_cli._o3d import o3d
+def mean_fpfh(points: np.ndarray, viewpoint: np.ndarray, normal_radius: float, fpfh_radius: float,
+              fpfh_voxel: float = 0.008) -> np.ndarray:
+    """Mean FPFH histogram (33,) of a cluster (Open3D), normals oriented toward ``viewpoint``.
 
+    Computed on the cluster thinned to one point per ``fpfh_voxel`` cell (m; 0 = all points): the
+    histogram then does not depend on how densely the sensor sampled the object, and it costs
+    a few milliseconds per cluster instead of tens.
+    """
+    from ks_cli._o3d import o3d
+    from ks_cli.perception.segmentation import voxel_down_sample
+
+    if fpfh_voxel > 0:
+        points = voxel_down_sample(points, fpfh_voxel)
     if len(points) < 5:
         return np.zeros(N_FPFH)
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(points, dtype=np.float64)))
@@ -124,7 +134,7 @@ def mean_fpfh(points: np.ndarray, viewpoint: np.ndarray, normal_radius: float, f
 
 
 def cluster_features(points: np.ndarray, table: np.ndarray, viewpoint: np.ndarray, *,
-                     normal_radius: float = 0.012, fpfh_radius: float = 0.025) -> np.ndarray:
+                     normal_radius: float = 0.02, fpfh_radius: float = 0.03, fpfh_voxel: float = 0.008) -> np.ndarray:
     """The feature vector (len(FEATURE_NAMES),) of one cluster.
 
     Parameters
@@ -133,6 +143,7 @@ def cluster_features(points: np.ndarray, table: np.ndarray, viewpoint: np.ndarra
     table : (4,) the table plane, unit normal pointing up.
     viewpoint : (3,) the sensor position (m) in the same frame.
     normal_radius, fpfh_radius : m, Open3D search radii for normals and FPFH.
+    fpfh_voxel : m, grid the cluster is thinned to for the FPFH.
     """
     pts = np.asarray(points, dtype=np.float64)
     n_up, d = np.asarray(table[:3], dtype=float), float(table[3])
@@ -156,6 +167,6 @@ def cluster_features(points: np.ndarray, table: np.ndarray, viewpoint: np.ndarra
         (w[0] - w[1]) / l1, (w[1] - w[2]) / l1, w[2] / l1,
         float(np.log(max(area, 1e-8))), float(area / max(sides[0] * sides[1], 1e-8)),
         float(curv.mean()), float(curv.std()), float(np.percentile(curv, 90)),
-        *mean_fpfh(pts, viewpoint, normal_radius, fpfh_radius),
+        *mean_fpfh(pts, viewpoint, normal_radius, fpfh_radius, fpfh_voxel),
     ]
     return np.asarray(feats, dtype=np.float64)

@@ -29,6 +29,7 @@ from ks_cli.perception.segmentation import (
     above_table_mask,
     choose_table,
     crop,
+    infer_up,
     peel_planes,
     voxel_down_sample,
 )
@@ -58,7 +59,7 @@ class PerceptionParams:
     min_cluster_size, max_cluster_size : points per cluster (M_np of Eq. 5 is the minimum)
         [--min-cluster-size, --max-cluster-size].
     min_confidence : below this class probability a cluster is ``unknown`` [--min-confidence].
-    normal_radius, fpfh_radius : m, feature search radii.
+    normal_radius, fpfh_radius : m, feature search radii; fpfh_voxel : m, FPFH thinning grid.
     seed : seeds Open3D's RANSAC [--seed].
     """
 
@@ -66,7 +67,7 @@ class PerceptionParams:
     crop_box: tuple[float, float, float, float, float, float] | None = None
     plane_threshold: float = 0.007
     plane_iterations: int = 200
-    ransac_sample: int = 10_000
+    ransac_sample: int = 5_000
     max_planes: int = 3
     plane_stop_fraction: float = 0.2
     plane_min_extent: float = 0.25
@@ -79,8 +80,9 @@ class PerceptionParams:
     min_cluster_size: int = 15
     max_cluster_size: int = 50_000
     min_confidence: float = 0.5
-    normal_radius: float = 0.012
-    fpfh_radius: float = 0.025
+    normal_radius: float = 0.02
+    fpfh_radius: float = 0.03
+    fpfh_voxel: float = 0.008
     seed: int = 0
 
     def to_dict(self) -> dict[str, Any]:
@@ -151,6 +153,7 @@ class PerceptionResult:
     cluster_labels: np.ndarray
     viewpoint: np.ndarray
     up: np.ndarray
+    up_rule: str = "given"
     n_input_points: int = 0
     n_dropped_invalid: int = 0
     n_cropped: int = 0
@@ -169,6 +172,8 @@ class PerceptionResult:
             "n_cropped": int(self.n_cropped),
             "n_points_after_voxel": int(len(self.cloud)),
             "table_plane_index": int(self.table_index),
+            "up": [float(v) for v in self.up],
+            "up_rule": self.up_rule,
             "planes": [{"coefficients": [float(v) for v in p.coefficients], "n_inliers": p.n_inliers,
                         "is_table": i == self.table_index} for i, p in enumerate(self.planes)],
             "objects": [o.summary() for o in self.objects],
@@ -265,10 +270,13 @@ def perceive(
                          min_fraction=params.plane_min_fraction, max_sample=params.ransac_sample,
                          connect_radius=params.cluster_tolerance,
                          viewpoint=vp, up=up)
-    ti = choose_table(planes, len(cloud), up, params.table_max_tilt_deg, params.plane_min_fraction)
-    table = planes[ti]
+    if not planes:
+        raise KsError("no plane found in the cloud (too few points?)")
+    up_rule = "given"
     if up is None:
-        up = table.normal.copy()
+        up, up_rule = infer_up(planes[0], cloud, vp, params.plane_threshold, params.max_height)
+    ti, table = choose_table(planes, cloud, up, params.table_max_tilt_deg, params.plane_min_fraction)
+    planes[ti] = table
     timings["planes"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -291,7 +299,7 @@ def perceive(
     t = time.perf_counter()
     members = [cloud[cluster_labels == k] for k in range(n_clusters)]
     feats = [cluster_features(m, table.coefficients, vp, normal_radius=params.normal_radius,
-                              fpfh_radius=params.fpfh_radius) for m in members] if want_features else []
+                              fpfh_radius=params.fpfh_radius, fpfh_voxel=params.fpfh_voxel) for m in members] if want_features else []
     timings["features"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -318,7 +326,7 @@ def perceive(
     timings["total"] = time.perf_counter() - t0
     warnings = [] if objects else ["no objects found on the supporting plane"]
     return PerceptionResult(planes=planes, table_index=ti, objects=objects, cloud=cloud,
-                            cluster_labels=cluster_labels, viewpoint=vp, up=up, n_input_points=n_input,
+                            cluster_labels=cluster_labels, viewpoint=vp, up=up, up_rule=up_rule, n_input_points=n_input,
                             n_dropped_invalid=n_invalid, n_cropped=n_cropped, timings=timings, warnings=warnings)
 
 

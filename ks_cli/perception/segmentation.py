@@ -193,8 +193,10 @@ def peel_planes(
             # several objects that happen to be coplanar within the threshold
             from ks_cli.perception.clustering import euclidean_clusters
 
-            comp = euclidean_clusters(sub[inl], connect_radius, 1)
-            largest = _inplane_extent(sub[inl[comp == 0]], refit[:3])
+            # on a grid of half the link length: bounded cost on a large floor or wall
+            pts_in = voxel_down_sample(sub[inl], connect_radius / 2.0)
+            comp = euclidean_clusters(pts_in, connect_radius, 1)
+            largest = _inplane_extent(pts_in[comp == 0], refit[:3])
             if min(largest) < min_extent or inl.size < min_fraction * n_total:
                 break
         planes.append(Plane(refit, remaining[inl], model, extent))
@@ -202,31 +204,60 @@ def peel_planes(
     return planes
 
 
-def choose_table(planes: list[Plane], n_points: int, up: np.ndarray | None, max_tilt_deg: float,
-                 min_fraction: float) -> int:
-    """Index of the supporting plane.
+def infer_up(dominant: Plane, points: np.ndarray, viewpoint: np.ndarray, threshold: float,
+             max_height: float) -> tuple[np.ndarray, str]:
+    """The up axis of a cloud without an extrinsic: the dominant plane's normal, signed.
 
-    With a known ``up`` (base frame): among the planes whose normal lies within ``max_tilt_deg``
-    of ``up``, the one with the most inliers. Without: the dominant (largest, i.e. first) plane.
-    Raises `KsError` when there is no plane, or no plane is near-horizontal, or the chosen one
-    holds fewer than ``min_fraction`` of the points.
+    The sign points toward the sensor (``viewpoint``) when it is more than 0.1 m from the plane
+    (a camera looks down on a table), otherwise to the side holding more points between
+    ``threshold`` and ``max_height`` from the plane (objects stand on the table).
+    Returns the unit up vector and which rule decided.
+    """
+    n, d = dominant.coefficients[:3], dominant.coefficients[3]
+    dv = float(np.asarray(viewpoint, dtype=float) @ n + d)
+    if abs(dv) > 0.1:
+        return (n if dv > 0 else -n), "dominant plane normal, toward the sensor"
+    h = points @ n + d
+    above = int(np.count_nonzero((h > threshold) & (h < max_height)))
+    below = int(np.count_nonzero((h < -threshold) & (h > -max_height)))
+    return (n if above >= below else -n), "dominant plane normal, toward the side with more points"
+
+
+def choose_table(planes: list[Plane], points: np.ndarray, up: np.ndarray, max_tilt_deg: float,
+                 min_fraction: float) -> tuple[int, Plane]:
+    """The supporting plane: the highest of the planes whose normal lies within ``max_tilt_deg`` of
+    ``up`` and that hold at least ``min_fraction`` of the points.
+
+    With one such plane it is simply the dominant plane closest to up; when a floor and a
+    table top are both found, the table is the higher one (objects stand on the table, the
+    floor is below it). Returns its index and the plane with its normal turned to ``up``.
+    Raises `KsError` when no plane qualifies.
     """
     if not planes:
         raise KsError("no plane found in the cloud (too few points?)")
-    if up is None:
-        idx = 0
-    else:
-        cos_tilt = np.cos(np.radians(max_tilt_deg))
-        ok = [i for i, p in enumerate(planes) if abs(float(p.normal @ up)) >= cos_tilt]
-        if not ok:
-            tilts = [float(np.degrees(np.arccos(min(1.0, abs(float(p.normal @ up)))))) for p in planes]
-            raise KsError(f"no supporting plane within {max_tilt_deg:g} deg of the up axis (planes found at "
-                          f"{', '.join(f'{t:.0f}' for t in tilts)} deg); check --extrinsic or --up")
-        idx = max(ok, key=lambda i: planes[i].n_inliers)
-    if planes[idx].n_inliers < min_fraction * n_points:
-        raise KsError(f"no supporting plane: the best plane holds {planes[idx].n_inliers} of {n_points} points "
-                      f"(< {min_fraction:.0%}); raise --plane-threshold or crop the cloud")
-    return idx
+    up = np.asarray(up, dtype=float)
+    cos_tilt = np.cos(np.radians(max_tilt_deg))
+    n_points = len(points)
+    near = [i for i, p in enumerate(planes) if abs(float(p.normal @ up)) >= cos_tilt]
+    if not near:
+        tilts = [float(np.degrees(np.arccos(min(1.0, abs(float(p.normal @ up)))))) for p in planes]
+        raise KsError(f"no supporting plane within {max_tilt_deg:g} deg of the up axis (planes found at "
+                      f"{', '.join(f'{t:.0f}' for t in tilts)} deg); check --extrinsic, --up or --table-max-tilt")
+    ok = [i for i in near if planes[i].n_inliers >= min_fraction * n_points]
+    if not ok:
+        best = max(near, key=lambda i: planes[i].n_inliers)
+        raise KsError(f"no supporting plane: the best plane holds {planes[best].n_inliers} of {n_points} points "
+                      f"(< {min_fraction:.0%}); raise --plane-threshold, lower --plane-min-fraction or crop the cloud")
+
+    def height(i: int) -> float:
+        inl = planes[i].inliers
+        return float(np.median(points[inl[:: max(1, inl.size // 2000)]] @ up))
+
+    idx = max(ok, key=height)
+    p = planes[idx]
+    if float(p.normal @ up) < 0:
+        p = Plane(-p.coefficients, p.inliers, -p.ransac_coefficients, p.extent)
+    return idx, p
 
 
 def above_table_mask(points: np.ndarray, table: Plane, planes: list[Plane], *, threshold: float,

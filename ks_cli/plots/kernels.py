@@ -3,8 +3,8 @@ trajectories with the predicted covariance band, one panel column per kernel, th
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 

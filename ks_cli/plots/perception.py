@@ -34,6 +34,16 @@ def _rect(o, basis, n, d):
     return np.array([p @ basis for p in corners])
 
 
+def _view_basis(n: np.ndarray) -> np.ndarray:
+    """In-plane axes for the figures: the base frame's x and y projected on the table when it is
+    roughly horizontal (so the top view reads like a map of the base frame), else `table_basis`."""
+    if abs(n[2]) < 0.9:
+        return table_basis(n)
+    a = np.array([1.0, 0.0, 0.0]) - n[0] * n
+    a /= np.linalg.norm(a)
+    return np.stack([a, np.cross(n, a)], axis=1)
+
+
 def plot_scene(result, path: str | Path) -> Path:
     """Top-down view (on the table plane) and side view (height above the table) with boxes and labels."""
     import matplotlib
@@ -42,7 +52,7 @@ def plot_scene(result, path: str | Path) -> Path:
     import matplotlib.pyplot as plt
 
     n, d = result.table.coefficients[:3], result.table.coefficients[3]
-    basis = table_basis(n)
+    basis = _view_basis(n)
     cloud = result.cloud
     uv = cloud @ basis
     h = cloud @ n + d
@@ -63,11 +73,11 @@ def plot_scene(result, path: str | Path) -> Path:
         ax2.plot([lo, hi, hi, lo, lo], [0, 0, o.extent[2], o.extent[2], 0], "-", color=col, lw=1.2)
         ax2.text(cu[0], o.extent[2], f"{i}:{o.label}", fontsize=8, ha="center", va="bottom")
     ax1.set_title("top view (table plane)")
-    ax1.set_xlabel("u (m)")
-    ax1.set_ylabel("v (m)")
+    ax1.set_xlabel("x (m)" if abs(n[2]) >= 0.9 else "u (m)")
+    ax1.set_ylabel("y (m)" if abs(n[2]) >= 0.9 else "v (m)")
     ax1.set_aspect("equal", adjustable="datalim")
     ax2.set_title("side view")
-    ax2.set_xlabel("u (m)")
+    ax2.set_xlabel("x (m)" if abs(n[2]) >= 0.9 else "u (m)")
     ax2.set_ylabel("height above table (m)")
     ax2.set_ylim(-0.05, max([0.1] + [o.extent[2] * 1.3 for o in result.objects]))
     fig.tight_layout()

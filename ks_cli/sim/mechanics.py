@@ -168,7 +168,7 @@ class BottleParams:
     stiffness: float = 1000.0
     damping: float = 3.0
     wall_mass: float = 0.008
-    solref: tuple[float, float] = (0.005, 1.0)
+    solref: tuple[float, float] = (0.004, 1.0)
     band_half_height: float = 0.045
     nozzle_length: float = 0.018
     nozzle_radius: float = 0.009
@@ -231,7 +231,7 @@ def ketchup_body_xml(spec: Any, name: str = "ketchup", pos: Any = (0.0, 0.0, 0.0
             f'{indent}    <joint name="{name}_wall{k}" type="slide" axis="-1 0 0" range="0 {p.travel:.8g}" limited="true" '
             f'stiffness="{p.stiffness:.8g}" springref="0" damping="{p.damping:.8g}"/>',
             f'{indent}    <geom name="{name}_wall{k}" type="box" size="{_v((p.wall_thickness / 2, half_w, hb))}" '
-            f'mass="{p.wall_mass:.8g}" rgba="{rgba}" {fr} solref="{_v(p.solref)}" contype="1" conaffinity="2" '
+            f'mass="{p.wall_mass:.8g}" rgba="{rgba}" {fr} solref="{_v(p.solref)}" solmix="100" contype="1" conaffinity="2" '
             f'group="{group}"/>',
             f"{indent}  </body>",
         ]

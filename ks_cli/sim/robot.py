@@ -18,8 +18,8 @@ Model
   flexion, coupled distal). Each distal joint follows its driving joint through an
   ``<equality joint>`` (``distal = coupling * proximal``). Six position actuators named exactly
   as the ``hand.toml`` joints drive the proximal (or thumb) joints; their torque is limited to
-  ``gear_ratio * motor_constant * current_max`` from ``[actuation]`` (0.288 N m with the shipped
-  numbers, i.e. about 4-6 N at a fingertip depending on posture).
+  ``gear_ratio * motor_constant * current_max`` from ``[actuation]`` (0.72 N m with the shipped
+  numbers, i.e. about 7-9 N at a fingertip in the nominal posture).
 * Tactile pads: a thin box geom ``<finger>_pad`` on the palmar side of each distal phalanx
   (friction from ``[pads]``, ``condim 4``) and a site of the same name at the centre of its
   contact face; ``tcp`` (grasp centre), ``palm`` and ``flange`` sites.
@@ -35,9 +35,10 @@ index arrays of a compiled ``mujoco.MjModel``.
 from __future__ import annotations
 
 import xml.etree.ElementTree as ET
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -221,7 +222,7 @@ def _hand_body_xml(hand: HandConfig, geom: HandGeometry, p: str, pos: np.ndarray
             if k == len(chain) - 1:
                 lines += [
                     f'{ind}  <geom name="{p}{FINGERS[f]}_pad" type="{geom.pad_shape}" pos="{_f(geom.pad_pos[f])}" size="{_f(geom.pad_half_size)}" '
-                    f'mass="0.001" friction="{_f(geom.pad_friction)}" condim="4" solref="{_f(geom.pad_solref)}" {pad_col} '
+                    f'mass="0.001" friction="{_f(geom.pad_friction)}" condim="4" solref="{_f(geom.pad_solref)}" solmix="100" {pad_col} '
                     f'rgba="0.9 0.5 0.1 1"/>',
                     f'{ind}  <site name="{p}{FINGERS[f]}_pad" pos="{_f(geom.pad_point[f])}" size="0.003" group="{g}"/>',
                 ]
@@ -308,7 +309,7 @@ def robot_fragment(
     T = geom.palm_in_flange
     palm_pos = T[:3, 3] + np.array([0.0, 0.0, PANDA_FLANGE_D])
     lines.append(_hand_body_xml(hand, geom, p, palm_pos, _mat_to_quat(T[:3, :3]), ind, gravcomp=True))
-    for i in range(7):
+    for _ in range(7):
         ind = ind[:-2]
         lines.append(f"{ind}</body>")
     lines.append("    </body>")

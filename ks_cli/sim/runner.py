@@ -30,6 +30,7 @@ from ks_cli.control.grasp import (
     RegulatorConfig,
     friction_margin,
     grasp_matrix,
+    grip_weights,
     object_wrench,
     squeeze_for_wrench,
     to_contact_frames,
@@ -121,13 +122,24 @@ class SynergyPlan:
     """
 
     def __init__(self, ref: SynergyReference, via_t: np.ndarray, via_e: np.ndarray, via_var: float = 1e-6,
-                 grid: int = 201) -> None:
+                 grid: int = 201, e_grasp: np.ndarray | None = None) -> None:
         from ks_cli.learning.kmp import KMP
 
         params = {"kernel": "gaussian", "length_scale": 0.08, "lam": 1.0, "lam_cov": 1.0}
         params.update(ref.kmp_params)
         params["with_velocity"] = False
-        self.kmp = KMP(**params).fit(ref.t, ref.mu, ref.sigma)
+        mu = np.asarray(ref.mu, dtype=float).copy()
+        if e_grasp is not None:
+            # translate the demonstrated grasp and manipulation onto the mapped grasp end-point
+            # (a smooth ramp over the closure): between the via-points the adapted trajectory then
+            # keeps the demonstration's shape relative to the new grasp instead of reverting to
+            # the human's absolute coefficients
+            mu_g = np.array([np.interp(ref.tau_grasp, ref.t, mu[:, j]) for j in range(mu.shape[1])])
+            w = np.clip((ref.t - ref.tau_pre) / max(ref.tau_grasp - ref.tau_pre, 1e-6), 0.0, 1.0)
+            w = w * w * (3 - 2 * w)
+            mu = mu + w[:, None] * (np.asarray(e_grasp, dtype=float) - mu_g)[None, :]
+        self.reference_mu = mu
+        self.kmp = KMP(**params).fit(ref.t, mu, ref.sigma)
         k = ref.k
         sig = np.repeat((via_var * np.eye(k))[None], len(via_t), axis=0)
         self.kmp.add_via_points(np.asarray(via_t, dtype=float), np.asarray(via_e, dtype=float), sig)
@@ -277,7 +289,7 @@ class Episode:
 
         self.breakage = BreakageMonitor(self.model, self.obj_body, cfg.object.force_limit)
         self.grasp_idx = np.array([FINGER_ORDER.index(f) for f in cfg.grasp.fingers])
-        self.grip_rows = np.array([i for i, f in enumerate(cfg.grasp.fingers) if f != "thumb"])
+        self.grip_w = grip_weights(cfg.grasp.fingers)
         self.spec = T.object_spec(cfg, self.layout.mass, self.layout.friction)
         self.target_spec = T.CATALOGUE[cfg.target.kind]
         self.n_sub = max(1, int(round(1.0 / (cfg.sim.control_rate * cfg.sim.timestep))))
@@ -356,11 +368,23 @@ class Episode:
         objs = list(result.objects)
         want, tgt = self.cfg.object.kind, self.cfg.target.kind
 
+        def size_ok(o, label: str) -> bool:
+            prior = np.sort(2.0 * T.CATALOGUE[label].half_extents)
+            ext = np.sort(np.asarray(o.extent, dtype=float))
+            return bool(np.all(np.abs(ext - prior) <= 0.35 * prior + 0.005))
+
         def pick(label: str):
             cands = [o for o in objs if o.label == label]
             if not cands:
+                # the task knows what it looks for: a cluster the classifier left below its
+                # confidence threshold is accepted when the wanted class is among its two most
+                # probable ones and its size matches the class's shape prior
+                def top2(o):
+                    return sorted(o.probabilities, key=o.probabilities.get, reverse=True)[:2] if o.probabilities else []
+                cands = [o for o in objs if label in top2(o) and size_ok(o, label)]
+            if not cands:
                 return None
-            return max(cands, key=lambda o: o.confidence)
+            return max(cands, key=lambda o: o.probabilities.get(label, o.confidence))
 
         o, t = pick(want), pick(tgt)
         labels = sorted({ob.label for ob in objs})
@@ -399,6 +423,7 @@ class Episode:
         self._log = log
         self._next_log = 0.0
         self._step_count = 0
+        self._mode = "track"
         self.contact = np.zeros((len(self.grasp_idx), 3))
         self._video = None
         self._next_frame = 0.0
@@ -463,13 +488,21 @@ class Episode:
                                                default_fingertips(hand), pad_normals=default_pad_normals(hand),
                                                fingers=cfg.grasp.fingers, e_prior=ref.e_grasp)
         mp = self.mapping
+        # squeeze beyond which the finger servos saturate (torque limit / stiffness): more
+        # commanded closure adds no force, only posture error that flings the object when the
+        # contacts shift
+        from ks_cli.sim.robot import hand_torque_limit
+
+        kp = float(hand.raw.get("servo", {}).get("kp", 2.0))
+        dtheta = float(np.max(np.abs(ref.E @ mp.squeeze_direction))) / max(mp.aperture_rate, 1e-9)   # rad per m
+        self.s_max = float(0.9 * hand_torque_limit(hand) / kp / max(dtheta, 1e-9))
         clearance = 0.025 if style == "top" else 0.03
         self.e_open = mp.squeeze(-clearance)
         e_m = manipulation_via_points(mp, cfg.manipulation.kind, np.asarray(cfg.manipulation.synergy_delta))
         self.e_manip = e_m
         via_t = np.array([ref.tau_pre, ref.tau_grasp, ref.tau_manip])
         via_e = np.vstack([self.e_open, mp.e_grasp, e_m])
-        self.plan = SynergyPlan(ref, via_t, via_e)
+        self.plan = SynergyPlan(ref, via_t, via_e, e_grasp=mp.e_grasp)
         # grasp frame
         tips = mp.fingertips
         others = [FINGER_ORDER.index(f) for f in cfg.grasp.fingers if f != "thumb"]
@@ -483,37 +516,44 @@ class Episode:
         # the palm normal), nearest to the home wrist orientation first; the first whose key
         # poses the arm reaches is taken
         _, R_home, _ = self._palm_fk(self.q_home)
+        postures = [self.e_open, mp.e_grasp, mp.squeeze(0.01)]
         cands = []
         for su in (1.0, -1.0):
             for sn in ((1.0, -1.0) if style == "side" else (1.0,)):
-                R = T.grasp_rotation(u_p, n_p, su * u_w0, sn * n_w0)
-                ang = float(np.arccos(np.clip((np.trace(R_home.T @ R) - 1) / 2, -1, 1)))
-                cands.append((ang, R, sn * n_w0))
+                R0 = T.grasp_rotation(u_p, n_p, su * u_w0, sn * n_w0)
+                # tilts of the hand about the opposition axis and about the horizontal axis across
+                # it: small objects on the table need the thumb's tip lifted off the table
+                w_ax = np.cross(np.array([0.0, 0.0, 1.0]), su * u_w0)
+                tilts = [(None, 0.0)] + [(ax, a) for ax in (su * u_w0, w_ax) for a in np.deg2rad([-15, 15, -30, 30])]
+                for ax, a in tilts:
+                    R = R0 if ax is None else axis_angle_mat(ax, a) @ R0
+                    self.R_grasp = R
+                    clear = self._table_clearance(obj, postures)
+                    raise_ = max(0.0, cfg.grasp.table_clearance - clear)
+                    ang = float(np.arccos(np.clip((np.trace(R_home.T @ R) - 1) / 2, -1, 1)))
+                    cost = raise_ / 0.003 + abs(a) / np.deg2rad(30) + 0.1 * ang
+                    cands.append((cost, R, sn * n_w0, raise_))
         cands.sort(key=lambda c: c[0])
-        clear = None
         last: _Fail | None = None
-        for _, R, n_w in cands:
+        for _, R, n_w, raise_ in cands[:8]:
             self.R_grasp = R
-            # keep every finger link clear of the table: raise the grasp if the lowest link would
-            # dip below the table top (the thumb's tip reaches deepest)
-            clear = self._table_clearance(obj, [self.e_open, mp.e_grasp, mp.squeeze(0.01)])
-            g = obj + np.array([0.0, 0.0, max(0.0, 0.004 - clear)])
+            g = obj + np.array([0.0, 0.0, raise_])
             self.p_grasp = g - R @ mp.center_palm
             self.n_w = n_w
             # approach along the palm normal: from above (top grasp) or from the side (side grasp)
-            self.p_pre = self.p_grasp - n_w * cfg.motion.approach_height
+            self.p_pre = self.p_grasp - R @ np.array([0.0, 0.0, 1.0]) * cfg.motion.approach_height
             try:
                 self.q_pre = self._ik_to(self.p_pre, R, self.q_home)
                 self.q_grasp = self._ik_to(self.p_grasp, R, self.q_pre)
                 if cfg.task == "ketchup":
                     self._pour_reachable(per)
                 last = None
+                self.grasp_raise = raise_
                 break
             except _Fail as exc:
                 last = exc
         if last is not None:
             raise last
-        self.grasp_raise = float(max(0.0, 0.004 - clear))
         # the object's centre in the palm frame once grasped (the controller's estimate)
         self.obj_in_palm_est_planned = self.R_grasp.T @ (self.obj_est - self.p_grasp)
         # receptacle
@@ -726,8 +766,8 @@ class Episode:
                 if t > 0.5:
                     break
             else:
-                f = self.reading[self.grasp_idx, 0]
-                settled = settled + self.dt_c if np.all(f > 0.9 * g.force_min) else 0.0
+                grip = float(self.grip_w @ self.contact[:, 0])
+                settled = settled + self.dt_c if grip > 0.9 * g.force_min else 0.0
                 if settled > 0.15 or t > 2.0:
                     break
             self._control_step("grasp", p, R, tau=ref.tau_grasp)
@@ -791,8 +831,9 @@ class Episode:
                 f_w = self._f_wrench
             if mode == "pour":
                 f_w = max(f_w, self._pour_force_target())
-            self.s = self.regulator.update(self.contact, self.dt_c, f_wrench=f_w, grip=self.grip_rows)
-            self.s = float(np.clip(self.s, -0.01, 0.06))
+            self.s = self.regulator.update(self.contact, self.dt_c, f_wrench=f_w, grip=self.grip_w)
+            self.s = float(np.clip(self.s, -0.01, self.s_max))
+            self.regulator.s = self.s
         if mode in ("grip", "hold", "pour", "release"):
             e = e_base + self.mapping.squeeze_direction * (self.s / max(self.mapping.aperture_rate, 1e-9))
         else:
@@ -946,7 +987,7 @@ class Episode:
                                "peak_object_force": float(self.breakage.peak_force)}
         if self._held_forces:
             F = np.array(self._held_forces)              # (T, n) contact-normal forces while held
-            grip = F[:, self.grip_rows].mean(axis=1)     # fingers opposing the thumb
+            grip = F @ self.grip_w                       # grip force (grasp.grip_weights)
             grip = grip[grip > 0.05]
             out["grip_force_peak"] = float(grip.max()) if grip.size else 0.0
             out["grip_force_mean"] = float(grip.mean()) if grip.size else 0.0

@@ -142,6 +142,8 @@ class GraspConfig:
     open_loop_squeeze: float  # --no-tactile: fixed squeeze beyond the surface (synergy units)
     close_time: float         # s to close the hand onto the object
     grasp_height: float       # m: height of the grasp point above the object's base
+    table_clearance: float    # m: lowest hand link above the table at the grasp (< 0: the fingertips
+                              # slide on the table, as when picking up a small object)
 
 
 @dataclass(frozen=True)
@@ -278,7 +280,8 @@ def parse_task_config(raw: dict[str, Any], source: str = "<config>") -> TaskConf
                         gain=s.num("gain", lo=0.0, lo_open=True),
                         open_loop_squeeze=s.num("open_loop_squeeze"),
                         close_time=s.num("close_time", lo=0.0, lo_open=True),
-                        grasp_height=s.num("grasp_height", lo=0.0))
+                        grasp_height=s.num("grasp_height", lo=0.0),
+                        table_clearance=s.num("table_clearance", lo=-0.02, hi=0.05))
     s.done()
     if "thumb" not in grasp.fingers or len(grasp.fingers) < 2:
         raise KsError("task config [grasp] 'fingers' must include the thumb and at least one finger", path)

@@ -96,9 +96,26 @@ def random_layout(cfg: TaskConfig, rng: np.random.Generator) -> SceneLayout:
                    friction=cfg.object.friction * (1.0 + rng.uniform(-r.friction, r.friction)))
 
 
+#: Rolling friction (m) of the round task objects. MuJoCo's ellipsoid egg and grape are perfectly
+#: symmetric and roll away at the slightest numerical asymmetry of the contact; a real egg's
+#: centre of mass sits off its geometric centre and a grape is not round, so both rest where
+#: they are put. 2 mm of rolling friction reproduces that.
+ROLLING_FRICTION = 0.002
+
+
+def _round_object_xml(name: str, spec: ObjectSpec, pos: np.ndarray, quat: np.ndarray) -> str:
+    from ks_cli.sim.objects import object_body_xml
+
+    xml = object_body_xml(name, spec, pos, quat, free=True)
+    # rolling friction needs condim 6 (MuJoCo takes the larger condim of a contact's two geoms)
+    return xml.replace(' 0.005 0.0001"', f' 0.005 {ROLLING_FRICTION:g}"').replace('condim="4"', 'condim="6"')
+
+
 def scene_placements(cfg: TaskConfig, layout: SceneLayout, object_body_xml: str | None = None) -> list[Placement]:
     """Placements of the task's object (free) and receptacle (fixed to the table)."""
     spec = object_spec(cfg, layout.mass, layout.friction)
+    if object_body_xml is None and spec.shape in ("ellipsoid", "sphere"):
+        object_body_xml = _round_object_xml(cfg.object.kind, spec, layout.object_pos, yaw_quat(layout.object_yaw))
     return [
         Placement(cfg.object.kind, spec, layout.object_pos, yaw_quat(layout.object_yaw), free=True,
                   body_xml=object_body_xml),

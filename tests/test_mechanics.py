@@ -1,0 +1,152 @@
+"""Object mechanics: egg breakage, grape crushing, the compliant ketchup bottle, pouring, chambers."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+from ks_cli.errors import KsError
+from ks_cli.sim.mechanics import (
+    BottleParams,
+    BreakageMonitor,
+    PourModel,
+    chamber_centres_world,
+    in_chamber,
+    ketchup_body_xml,
+)
+from ks_cli.sim.mjcf import MjcfFragment, assemble
+from ks_cli.sim.objects import CATALOGUE, object_body_xml, tray_chamber_centres
+
+# pusher and anvil touch the object (contype=conaffinity=1) but not each other; like the finger
+# pads they carry a stiff solref that governs their contacts (solmix)
+_PUSHER = ('<body name="pusher" pos="{x} 0 0.3"><joint name="push" type="slide" axis="-1 0 0" damping="20"/>'
+           '<geom name="pusher" type="box" size="0.01 0.006 0.006" mass="0.05" {bits} '
+           'solref="0.004 1" solmix="100"/></body>')
+
+
+def _squeeze_model(obj_xml: str, x_pusher: float, wall_x: float | None = None,
+                   bits: str = 'contype="1" conaffinity="0"') -> tuple:
+    wall = "" if wall_x is None else (
+        f'<geom name="anvil" type="box" pos="{wall_x} 0 0.3" size="0.01 0.03 0.03" contype="1" '
+        'conaffinity="0" solref="0.004 1" solmix="100"/>')
+    xml = assemble([MjcfFragment(worldbody=obj_xml + _PUSHER.format(x=x_pusher, bits=bits) + wall,
+                                 actuator='<motor name="push" joint="push"/>')],
+                   extra_option='<flag gravity="disable"/>')
+    model = mujoco.MjModel.from_xml_string(xml)
+    return model, mujoco.MjData(model)
+
+
+@pytest.mark.parametrize("name", ["egg", "grape"])
+def test_object_breaks_only_past_its_force_limit(name):
+    spec = CATALOGUE[name]
+    a = spec.half_extents[0]
+    body = object_body_xml(name, spec, (0.0, 0.0, 0.3), (1, 0, 0, 0))
+    model, data = _squeeze_model(body, a + 0.0101, wall_x=-a - 0.01)
+    mon = BreakageMonitor(model, name, spec.force_limit)
+    limit = spec.force_limit
+    for i in range(3000):
+        data.ctrl[0] = 0.6 * limit if i < 1000 else (0.6 + 0.6 * (i - 1000) / 2000) * limit
+        mujoco.mj_step(model, data)
+        mon.update(model, data)
+        if i == 999:
+            assert not mon.broken
+            assert mon.force == pytest.approx(0.6 * limit, rel=0.02)
+    assert mon.broken
+    assert mon.peak_force > limit
+    # broken when the squeeze crossed the limit: (i - 1000) / 2000 * 0.6 = 0.4 -> t ~ 2.33 s
+    assert mon.broken_time == pytest.approx(1.0 + 2.0 * (0.4 / 0.6), abs=0.05)
+
+
+def test_unbreakable_object_records_forces():
+    spec = CATALOGUE["cube"]
+    model, data = _squeeze_model(object_body_xml("cube", spec, (0, 0, 0.3), (1, 0, 0, 0)), 0.0351, -0.035)
+    mon = BreakageMonitor(model, "cube", None)
+    for _ in range(500):
+        data.ctrl[0] = 50.0
+        mujoco.mj_step(model, data)
+        mon.update(model, data)
+    assert not mon.broken and mon.force == pytest.approx(50.0, rel=0.02) and mon.peak_force >= mon.force
+    with pytest.raises(KsError, match="positive"):
+        BreakageMonitor(model, "cube", -1.0)
+    with pytest.raises(KsError, match="no body"):
+        BreakageMonitor(model, "nothing", 1.0)
+
+
+def _bottle_model(quat, free=False, params=BottleParams()):
+    spec = CATALOGUE["ketchup"]
+    body = ketchup_body_xml(spec, "ketchup", (0.0, 0.0, 0.3), quat, free=free, params=params)
+    r = spec.size[0]
+    # the pusher collides like a finger pad (contype 2, conaffinity 1) with the bottle's walls
+    return _squeeze_model(body, r + 0.0101, bits='contype="2" conaffinity="1"')
+
+
+def test_ketchup_wall_displaces_under_finger_force():
+    p = BottleParams()
+    model, data = _bottle_model((1, 0, 0, 0))
+    assert model.body_subtreemass[model.body("ketchup").id] == pytest.approx(0.117, abs=1e-6)
+    pour = PourModel(model, "ketchup")
+    for force in (2.0, 4.0):
+        for _ in range(1500):
+            data.ctrl[0] = force
+            mujoco.mj_step(model, data)
+        u = pour.wall_displacement(data)
+        assert u[0] == pytest.approx(force / p.stiffness, rel=0.02)  # the pressed plate: F / k
+        assert np.abs(u[1:]).max() < 1e-4  # the others barely move
+    assert pour.squeeze_volume(data) == pytest.approx(
+        pour.params.volume_factor * pour.wall_area[0] * 4.0 / p.stiffness * 1e6, rel=0.02)
+
+
+@pytest.mark.parametrize("quat,expect_flow", [((1, 0, 0, 0), False), ((0, 1, 0, 0), True)])
+def test_pour_only_when_inverted_and_squeezed(quat, expect_flow):
+    model, data = _bottle_model(quat)
+    pour = PourModel(model, "ketchup")
+    for _ in range(500):  # inverted (or upright) but not squeezed: nothing flows
+        mujoco.mj_step(model, data)
+        pour.update(model, data)
+    assert pour.poured_g == 0.0
+    for _ in range(2000):  # squeeze with 4 N and hold
+        data.ctrl[0] = 4.0
+        mujoco.mj_step(model, data)
+        pour.update(model, data)
+    if expect_flow:
+        assert pour.downwardness(data) == pytest.approx(1.0)
+        expected = pour.params.density * pour.squeeze_ml  # the squeezed volume leaves as ketchup
+        assert pour.poured_g == pytest.approx(expected, rel=0.05)
+        assert pour.poured_g > 1.0
+    else:
+        assert pour.poured_g == 0.0 and pour.downwardness(data) == pytest.approx(-1.0)
+
+
+def test_pour_model_needs_a_compliant_bottle():
+    spec = CATALOGUE["ketchup"]
+    xml = assemble([MjcfFragment(worldbody=object_body_xml("ketchup", spec, (0, 0, 0.3), (1, 0, 0, 0)))])
+    model = mujoco.MjModel.from_xml_string(xml)
+    with pytest.raises(KsError, match="compliant walls"):
+        PourModel(model, "ketchup")
+    with pytest.raises(KsError, match="cylinder"):
+        ketchup_body_xml(CATALOGUE["egg"])
+
+
+def test_free_bottle_stands_stably_on_a_table():
+    spec = CATALOGUE["ketchup"]
+    body = ketchup_body_xml(spec, "ketchup", (0.0, 0.0, spec.half_height + 0.0005), (1, 0, 0, 0), free=True)
+    xml = assemble([MjcfFragment(worldbody='<geom name="floor" type="plane" size="1 1 0.1"/>' + body)])
+    model = mujoco.MjModel.from_xml_string(xml)
+    data = mujoco.MjData(model)
+    for _ in range(1000):
+        mujoco.mj_step(model, data)
+    assert np.all(np.isfinite(data.qpos))
+    assert data.body("ketchup").xpos[2] == pytest.approx(spec.half_height, abs=2e-3)
+    assert np.abs(PourModel(model, "ketchup").wall_displacement(data)).max() < 1e-3
+
+
+def test_in_chamber():
+    tray = CATALOGUE["egg_tray"]
+    quat = (np.cos(0.2), 0.0, 0.0, np.sin(0.2))
+    centres = chamber_centres_world((0.5, 0.1, 0.77), quat, tray_chamber_centres(tray))
+    egg_at = centres[4] + np.array([0.004, -0.003, 0.022])
+    inside, idx, dist = in_chamber(egg_at, centres)
+    assert inside and idx == 4 and dist == pytest.approx(0.005, abs=1e-9)
+    assert not in_chamber(centres[4] + np.array([0.012, 0.0, 0.022]), centres)[0]  # off-centre
+    assert not in_chamber(centres[4] + np.array([0.0, 0.0, 0.10]), centres)[0]  # held above

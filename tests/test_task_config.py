@@ -1,0 +1,69 @@
+"""Task configs: the shipped ones load; bad values and missing keys are clear KsErrors."""
+
+from __future__ import annotations
+
+import tomllib
+
+import pytest
+
+from ks_cli.config import PIPELINES_DIR
+from ks_cli.errors import KsError
+from ks_cli.sim.task_config import TASKS, load_task_config, parse_task_config
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_shipped_configs_load(task):
+    cfg = load_task_config(task)
+    assert cfg.task == task
+    assert cfg.sim.control_rate >= 500 and 1 / cfg.sim.timestep >= 1000
+    assert "thumb" in cfg.grasp.fingers
+    assert cfg.to_dict()["object"]["mass"] == cfg.object.mass
+
+
+def _raw(task="egg"):
+    with open(PIPELINES_DIR / f"{task}.toml", "rb") as fh:
+        return tomllib.load(fh)
+
+
+@pytest.mark.parametrize("section,key,value,message", [
+    ("object", "mass", -0.068, "'mass' must be > 0"),
+    ("object", "friction", 0.0, "'friction' must be > 0"),
+    ("object", "friction", -0.5, "'friction' must be > 0"),
+    ("sim", "timestep", 0.01, "'timestep' must be <= 0.002"),
+    ("sim", "control_rate", 100.0, "'control_rate' must be >= 500"),
+    ("grasp", "fingers", ["index", "middle"], "must include the thumb"),
+    ("object", "position", [0.5], "'position' must be a list of 2 numbers"),
+    ("object", "mass", "heavy", "'mass' must be a number"),
+])
+def test_bad_values(section, key, value, message):
+    raw = _raw()
+    raw[section][key] = value
+    with pytest.raises(KsError, match=message) as exc:
+        parse_task_config(raw, "egg.toml")
+    assert str(exc.value).startswith("egg.toml: ")
+
+
+def test_missing_key_and_section_and_unknown_key():
+    raw = _raw()
+    del raw["object"]["friction"]
+    with pytest.raises(KsError, match=r"lacks the key 'friction' in \[object\]"):
+        parse_task_config(raw, "egg.toml")
+    raw = _raw()
+    del raw["tactile"]
+    with pytest.raises(KsError, match=r"lacks the section \[tactile\]"):
+        parse_task_config(raw, "egg.toml")
+    raw = _raw()
+    raw["grasp"]["forse_min"] = 1.0
+    with pytest.raises(KsError, match="unknown keys"):
+        parse_task_config(raw, "egg.toml")
+
+
+def test_unknown_task_and_mismatch(tmp_path):
+    with pytest.raises(KsError, match="unknown task 'omelette'"):
+        load_task_config("omelette")
+    p = tmp_path / "k.toml"
+    p.write_text((PIPELINES_DIR / "ketchup.toml").read_text())
+    with pytest.raises(KsError, match="describes task 'ketchup', not 'egg'"):
+        load_task_config("egg", p)
+    with pytest.raises(KsError, match="no such config file"):
+        load_task_config("egg", tmp_path / "missing.toml")
