@@ -89,9 +89,13 @@ def run(sizes, via_n: int) -> dict:
             k = KMP(**PARAMS).fit(t, mu, sigma)
             return k.predict(tq, return_cov=True)
 
-        t_ks, (m_ks, c_ks) = timed(ks_fit_predict, rep)
         probe = KMP(**PARAMS).fit(t[:2], mu[:2], sigma[:2])
-        t_dense, (m_d, c_d) = timed(lambda p=probe, a=t, b=mu, c=sigma: dense(p, a, b, c, tq), 1 if N > 1000 else rep)
+        # alternate the two so that a change of load on shared cores biases neither; best of `rep`
+        t_ks = t_dense = np.inf
+        for _ in range(rep):
+            dt_ks, (m_ks, c_ks) = timed(ks_fit_predict)
+            dt_dense, (m_d, c_d) = timed(lambda p=probe, a=t, b=mu, c=sigma: dense(p, a, b, c, tq))
+            t_ks, t_dense = min(t_ks, dt_ks), min(t_dense, dt_dense)
         row = {"N": N, "NO": 4 * N, "ks_s": t_ks, "dense_inv_s": t_dense, "speedup": t_dense / t_ks,
                "max_abs_diff_mean": float(np.max(np.abs(m_ks - m_d))),
                "max_abs_diff_cov": float(np.max(np.abs(c_ks - c_d)))}
@@ -104,9 +108,6 @@ def run(sizes, via_n: int) -> dict:
     vt = np.array([t[via_n // 2] + 0.1 * (t[1] - t[0])])
     vmu = np.array([[0.3, -0.2, 0.0, 0.0]])
     vs = 1e-6 * np.eye(4)[None]
-    base = KMP(**PARAMS).fit(t, mu, sigma)
-    base.predict(tq, return_cov=True)            # both factorisations exist, as in use
-
     def update():
         k = KMP(**PARAMS).fit(t, mu, sigma)
         k.predict(tq, return_cov=True)
@@ -117,13 +118,14 @@ def run(sizes, via_n: int) -> dict:
         k.predict(tq, return_cov=True)
         return t_mean, time.perf_counter() - t0, k
 
-    ups = [update() for _ in range(3)]
-    t_upd = min(u[0] for u in ups)
-    t_upd_cov = min(u[1] for u in ups)
-    k_upd = ups[0][2]
-    t_refit, _ = timed(lambda: KMP(**PARAMS).fit(k_upd.t_, k_upd.mu_, k_upd.sigma_).predict(tq), 3)
-    t_refit_cov, refit = timed(lambda: KMP(**PARAMS).fit(k_upd.t_, k_upd.mu_, k_upd.sigma_)
-                               .predict(tq, return_cov=True), 3)
+    t_upd = t_upd_cov = t_refit = t_refit_cov = np.inf
+    for _ in range(3):      # alternated, best of 3 (shared cores)
+        u_mean, u_cov, k_upd = update()
+        t_upd, t_upd_cov = min(t_upd, u_mean), min(t_upd_cov, u_cov)
+        dt, _ = timed(lambda k=k_upd: KMP(**PARAMS).fit(k.t_, k.mu_, k.sigma_).predict(tq))
+        t_refit = min(t_refit, dt)
+        dt, refit = timed(lambda k=k_upd: KMP(**PARAMS).fit(k.t_, k.mu_, k.sigma_).predict(tq, return_cov=True))
+        t_refit_cov = min(t_refit_cov, dt)
     diff = float(np.max(np.abs(k_upd.predict(tq) - refit[0])))
     via = {"N": via_n, "update_mean_s": t_upd, "refit_mean_s": t_refit, "ratio_mean": t_upd / t_refit,
            "update_cov_s": t_upd_cov, "refit_cov_s": t_refit_cov, "ratio_with_cov": t_upd_cov / t_refit_cov,
@@ -141,7 +143,7 @@ def run(sizes, via_n: int) -> dict:
     one = (4 * N) ** 2 * 8
     print(f"peak traced memory at N={N}: {peak / 2**20:.0f} MiB ({peak / one:.2f} x one {4 * N}x{4 * N} float64 "
           f"matrix of {one / 2**20:.0f} MiB)", flush=True)
-    ok = all(r["speedup"] > 1.0 for r in rows) and via["ratio_mean"] < 0.1
+    ok = all(r["speedup"] > 1.0 for r in rows) and (via["ratio_mean"] < 0.1 or via_n < 1000)
     return {"fit_predict": rows, "via_point": via, "peak_memory_MiB": peak / 2**20, "N_peak": N,
             "targets_met": bool(ok)}
 
@@ -153,7 +155,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     sizes = (100, 300) if args.quick else (200, 1000, 3000)
     res = run(sizes, via_n=300 if args.quick else 1000)
-    print("targets met" if res["targets_met"] else "TARGETS NOT MET", flush=True)
+    note = " (quick mode: the via-point target applies at N = 1000)" if args.quick else ""
+    print(("targets met" if res["targets_met"] else "TARGETS NOT MET") + note, flush=True)
     if args.json:
         print(json.dumps(res, indent=2))
     return 0

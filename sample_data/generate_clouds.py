@@ -1,8 +1,8 @@
 """Generate the shipped perception sample data in ``sample_data/clouds/`` (deterministic).
 
-* ``train_dataset.h5`` (kind ``cloud_dataset``): 32 simulated tabletop scenes (seed 1, 4-7 objects
-  each, RealSense-like noise), thinned for shipping (`ks_cli.sim.scenes.thin_scene`; points
-  quantised to 0.1 mm) -- ``ks train-svm`` input.
+* ``train_dataset.h5`` (kind ``cloud_dataset``): 48 simulated tabletop scenes (seed 1, 4-7 objects
+  each, RealSense-like noise, camera jittered by 10 cm), thinned for shipping
+  (`ks_cli.sim.scenes.thin_scene`; points quantised to 0.1 mm) -- ``ks train-svm`` input.
 * ``test_scenes.h5`` (kind ``cloud_dataset``): 3 held-out scenes (seed 2, never used in training)
   with ground truth, thinned the same way.
 * ``scene_00K.pcd`` + ``scene_00K_extrinsic.json``: the same 3 scenes as a sensor would give them:
@@ -28,16 +28,19 @@ from ks_cli.sim.scenes import SceneConfig, simulate_scenes, thin_scene  # noqa: 
 
 OUT = HERE / "clouds"
 TRAIN_SEED, TEST_SEED = 1, 2
-N_TRAIN, N_TEST = 32, 3
+N_TRAIN, N_TEST = 48, 3
 THIN = {"voxel": 0.004, "table_margin": 0.02, "far_voxel": 0.012}
 
 
 def main() -> None:
     OUT.mkdir(exist_ok=True)
-    cfg = SceneConfig(n_objects=(4, 7))
+    # camera jitter of 10 cm (eye) / 5 cm (target) per axis: the classifier then also works from
+    # 0.4-0.8 m above the table, not only from the nominal pose
+    cfg = SceneConfig(n_objects=(4, 7), eye_jitter=0.10, target_jitter=0.05)
     train = [thin_scene(s, seed=TRAIN_SEED, **THIN) for s in simulate_scenes(N_TRAIN, TRAIN_SEED, cfg)]
     config = {"scene": cfg.to_dict(), "n": N_TRAIN, "thin": THIN, "generator": "sample_data/generate_clouds.py"}
     write_cloud_dataset(OUT / "train_dataset.h5", train, config=config, seed=TRAIN_SEED, force=True, quantum=1e-4)
+    cfg = SceneConfig(n_objects=(4, 7))  # test scenes from the nominal camera pose
     test = [thin_scene(s, seed=TEST_SEED, **THIN) for s in simulate_scenes(N_TEST, TEST_SEED, cfg)]
     config = {"scene": cfg.to_dict(), "n": N_TEST, "thin": THIN, "generator": "sample_data/generate_clouds.py"}
     write_cloud_dataset(OUT / "test_scenes.h5", test, config=config, seed=TEST_SEED, force=True, quantum=1e-4)

@@ -289,3 +289,21 @@ def test_kmp_jitter_only_when_needed_and_recorded():
     assert np.all(np.isfinite(kmp.predict(np.linspace(0, 1, 5))))
     ok = KMP(length_scale=0.3, lam=1.0).fit(t[1:], mu[1:], sigma[1:] + 0.01)
     assert ok.jitter_ == {"mean": 0.0, "cov": 0.0}
+
+
+def test_kmp_update_paths_equal_refit_mean_only_change_and_refactor_threshold():
+    t, mu, sigma = _reference(N=20, O=2, seed=11)
+    kmp = KMP(length_scale=0.2, lam=0.5, lam_cov=2.0).fit(t, mu, sigma)
+    kmp.add_via_points([t[3]], [[0.4, -0.4]], sigma[3][None])     # same time and covariance: only mu moves
+    assert kmp.n_refactorizations_ == 0
+    ref = KMP(length_scale=0.2, lam=0.5, lam_cov=2.0).fit(kmp.t_, kmp.mu_, kmp.sigma_)
+    np.testing.assert_allclose(kmp.predict(t), ref.predict(t), atol=1e-10)
+    # many replacements: the accumulated rank passes its threshold and the system is refactored
+    rng = np.random.default_rng(12)
+    kmp.add_via_points(t[5:17] + 0.001, rng.normal(size=(12, 2)), np.stack([1e-3 * np.eye(2)] * 12))
+    assert kmp.n_refactorizations_ >= 1
+    ref = KMP(length_scale=0.2, lam=0.5, lam_cov=2.0).fit(kmp.t_, kmp.mu_, kmp.sigma_)
+    m1, c1 = kmp.predict(t, return_cov=True)
+    m2, c2 = ref.predict(t, return_cov=True)
+    np.testing.assert_allclose(m1, m2, atol=1e-8)
+    np.testing.assert_allclose(c1, c2, atol=1e-8)

@@ -105,15 +105,25 @@ def test_pour_only_when_inverted_and_squeezed(quat, expect_flow):
         mujoco.mj_step(model, data)
         pour.update(model, data)
     assert pour.poured_g == 0.0
-    for _ in range(2000):  # squeeze with 4 N and hold
+    for _ in range(1000):  # squeeze with 4 N ...
         data.ctrl[0] = 4.0
+        mujoco.mj_step(model, data)
+        pour.update(model, data)
+    before = pour.poured_g
+    for _ in range(1000):  # ... and hold for 1 s: a steady flow
         mujoco.mj_step(model, data)
         pour.update(model, data)
     if expect_flow:
         assert pour.downwardness(data) == pytest.approx(1.0)
-        expected = pour.params.density * pour.squeeze_ml  # the squeezed volume leaves as ketchup
-        assert pour.poured_g == pytest.approx(expected, rel=0.05)
+        p = pour.params
+        expected = p.density * p.flow_gain * (pour.squeeze_ml - p.yield_ml) * 1.0
+        assert pour.poured_g - before == pytest.approx(expected, rel=0.02)
         assert pour.poured_g > 1.0
+        for _ in range(500):  # released: the flow stops
+            data.ctrl[0] = -1.0
+            mujoco.mj_step(model, data)
+            pour.update(model, data)
+        assert pour.flow_g_s == 0.0
     else:
         assert pour.poured_g == 0.0 and pour.downwardness(data) == pytest.approx(-1.0)
 

@@ -100,7 +100,8 @@ def test_perceive_without_classifier_is_unlabelled(repo_dir, tmp_path, capsys):
                                     str(clouds / "scene_001_extrinsic.json"), "--out", str(tmp_path / "s.h5"), "--json"])
     assert code == 0
     objs = json.loads(stdout)["objects"]
-    assert objs and all(o["label"] == "unlabelled" for o in objs)
+    assert objs and all(o["label"] == "unlabelled" and o["confidence"] is None for o in objs)
+    assert "NaN" not in stdout  # strict JSON
 
 
 def test_bad_inputs_exit_2_with_one_line(trained, tmp_path, capsys):
@@ -151,7 +152,6 @@ def test_bad_inputs_exit_2_with_one_line(trained, tmp_path, capsys):
     assert code == 0 and json.loads(stdout)["objects"] == [] and "warning" in err
 
 
-@pytest.mark.slow
 def test_held_out_scenes_accuracy_and_centroid_error(trained):
     """Held-out simulated scenes (seed 999, never used for training) with noise: accuracy >= 95 % and
     shape-prior corrected centroid error <= 10 mm on unoccluded objects."""
@@ -170,3 +170,19 @@ def test_held_out_scenes_accuracy_and_centroid_error(trained):
     assert ev["accuracy_unoccluded"] >= 0.95
     assert ev["accuracy"] >= 0.95
     assert np.all(np.isfinite(err)) and np.max(err) <= 0.010
+
+
+def test_train_svm_from_a_folder_of_labelled_clusters(tmp_path, capsys):
+    rng = np.random.default_rng(1)
+    for label, half in (("small", (0.02, 0.02, 0.02)), ("long", (0.08, 0.02, 0.02)), ("tall", (0.03, 0.03, 0.1))):
+        (tmp_path / "clusters" / label).mkdir(parents=True)
+        for i in range(6):
+            h = np.asarray(half) * rng.uniform(0.9, 1.1, 3)
+            pts = rng.uniform(-1, 1, (300, 3)) * h + [0.6, 0.0, 0.757 + h[2]]
+            np.save(tmp_path / "clusters" / label / f"{i}.npy", pts)
+    out = tmp_path / "c.h5"
+    code, stdout, err = _run(capsys, ["train-svm", str(tmp_path / "clusters"), "--out", str(out), "--cv", "3", "--json"])
+    assert code == 0, err
+    summary = json.loads(stdout)
+    assert summary["n_samples"] == 18 and sorted(summary["classes"]) == ["long", "small", "tall"]
+    assert load_classifier(out).classes_.tolist() == ["long", "small", "tall"]

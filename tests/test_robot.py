@@ -213,6 +213,10 @@ def test_user_mjcf_with_joint_map(tmp_path, hand):
     assert H.arm_qpos.size == 7 and H.pad_geoms.size == 5
     with pytest.raises(KsError, match="unknown keys"):
         robot_fragment_from_file(path, {"elbow": "x"}, hand)
+    degrees = tmp_path / "degrees.xml"
+    degrees.write_text(xml.replace('angle="radian"', 'angle="degree"'))
+    with pytest.raises(KsError, match="radians"):
+        robot_fragment_from_file(degrees, {}, hand)
     with pytest.raises(KsError, match="no such MJCF"):
         robot_fragment_from_file(tmp_path / "missing.xml", {}, hand)
 

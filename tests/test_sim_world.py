@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import mujoco
 import numpy as np
 import pytest
@@ -37,7 +39,7 @@ def test_catalogue_has_the_task_objects_with_paper_numbers():
     assert 2 * ketchup.size[0] == pytest.approx(0.055) and 2 * ketchup.size[1] == pytest.approx(0.19)
     assert grape.soft and 4.0 <= grape.force_limit <= 6.0
     assert egg.force_limit is not None and not egg.soft
-    with pytest.raises(Exception):
+    with pytest.raises(dataclasses.FrozenInstanceError):
         egg.mass = 1.0  # frozen
 
 

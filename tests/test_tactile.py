@@ -128,3 +128,4 @@ def test_bad_sensor_parameters():
         TactileArray(model, [0], rate_hz=0.0)
     with pytest.raises(KsError, match="noise_std_n"):
         TactileArray(model, [0], noise_std_n=-1.0)
+

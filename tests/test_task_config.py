@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-import tomllib
-
 import pytest
+import tomllib
 
 from ks_cli.config import PIPELINES_DIR
 from ks_cli.errors import KsError

@@ -53,7 +53,7 @@ def fit(
                                                      "normalised time [0, 1]. Default: 100."),
     samples: int = typer.Option(100, "--samples", help="Samples of each demonstration's e(t) on the common "
                                                        "normalised time grid. Default: 100."),
-    velocity: bool = typer.Option(False, "--velocity/--no-velocity", help="Model [e, de/dtau] (velocity per unit "
+    velocity: bool = typer.Option(False, "--velocity/--no-velocity", help="Model e and de/dtau (velocity per unit "
                                                                          "normalised time) instead of e alone. "
                                                                          "Default: --no-velocity."),
     objects: Optional[str] = typer.Option(None, "--objects", help="Comma-separated object classes to use "

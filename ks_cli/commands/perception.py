@@ -333,8 +333,8 @@ def perceive_cmd(
               "frame_id": data.frame_id}
     write_scene(out, result, config=config, inputs=inputs, seed=seed, force=force)
     if ply is not None:
-        from ks_cli.plots.perception import segmentation_colors
         from ks_cli.perception.io import write_cloud_ply
+        from ks_cli.plots.perception import segmentation_colors
 
         write_cloud_ply(ply, result.cloud, segmentation_colors(result))
     if png is not None:

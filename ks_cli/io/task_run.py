@@ -26,8 +26,9 @@ Layout (all arrays sampled at the logging rate; T samples, J hand joints, k syne
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Mapping
 from pathlib import Path
-from typing import Any, Iterable, Mapping
+from typing import Any
 
 import numpy as np
 

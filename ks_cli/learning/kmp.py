@@ -81,22 +81,45 @@ def _chol_small(S: np.ndarray, what: str) -> tuple[np.ndarray, float]:
 class _SPDSolver:
     """Solves ``A x = b`` for SPD ``A`` = a Cholesky-factored base plus a chain of low-rank updates.
 
-    Operations (each needs one solve with the previous level, so a solve costs one pair of
-    triangular solves with the base factor plus O(n r) per update):
+    Updates (each applied with one multi-right-hand-side solve at the previous level, so a solve
+    costs the two triangular solves of the base factor plus O(n r) per update):
 
-    * ``border``: append m rows/columns ``[[A, B], [B^T, C]]``. With no update pending this
+    * ``border``: append m rows/columns ``[[A, B], [B^T, C]]``. With no update applied yet this
       borders the Cholesky factor itself ``L' = [[L, 0], [W^T, chol(C - W^T W)]]``, W = L^-1 B.
-    * ``woodbury``: ``A + U Cw U^T`` (rank r), applied with the Woodbury identity.
+    * ``woodbury``: ``A + U Cw U^T`` (rank r, ``Cw^-1 = Cw``), applied with the Woodbury identity.
+
+    Updates are queued and applied at the next solve (a covariance system nobody queries costs
+    nothing), except when a right-hand side is tracked (`track`): then its solution ``x`` is
+    updated at once from the same solves. If an update is numerically unusable, or the
+    accumulated update rank exceeds ``max(8 m_block, n / 4)``, the matrix is rebuilt from
+    ``build()`` (which reads the current database) and refactored (``n_refactorizations``).
     """
 
-    def __init__(self, build: Callable[[], np.ndarray], what: str) -> None:
+    def __init__(self, build: Callable[[], np.ndarray], what: str, block: int = 1) -> None:
         self.what = what
-        self.L, self.jitter = _factor_spd(build, what)
-        self.n0 = self.L.shape[0]
-        self.n = self.n0
+        self.build = build
+        self.block = block
+        self.n_refactorizations = 0
+        self.b: np.ndarray | None = None
+        self.x: np.ndarray | None = None
+        self._factor()
+
+    def _factor(self) -> None:
+        self.L, self.jitter = _factor_spd(self.build, self.what)
+        self.n0 = self.n = self.L.shape[0]
         self.ops: list[tuple] = []
+        self.pending: list[tuple] = []
         self.update_rank = 0
-        self.version = 0          # bumped whenever the base factor L changes
+        self.version = getattr(self, "version", -1) + 1     # bumped whenever the base factor L changes
+        if self.b is not None:
+            self.x = cho_solve((self.L, True), self.b, check_finite=False)
+
+    def track(self, b: np.ndarray) -> np.ndarray:
+        """Keep ``x = A^-1 b`` up to date through every later update; returns x."""
+        self.flush()
+        self.b = np.array(b, dtype=float)
+        self.x = self.solve(self.b)
+        return self.x
 
     # ---------------------------------------------------------------- solves
     def _solve(self, level: int, b: np.ndarray) -> np.ndarray:
@@ -109,23 +132,69 @@ class _SPDSolver:
             x0 = self._solve(level - 1, f)
             y = cho_solve((Ls, True), g - Z.T @ f, check_finite=False)
             return np.concatenate([x0 - Z @ y, y], axis=0)
-        _, U, Z, cap = op
+        _, U, Z, cap, Cw = op
         x0 = self._solve(level - 1, b)
-        return x0 - Z @ lu_solve(cap, U.T @ x0, check_finite=False)
+        return x0 - Z @ lu_solve(cap, Cw @ (U.T @ x0), check_finite=False)
 
     def solve(self, b: np.ndarray) -> np.ndarray:
         """``A^-1 b`` for b of shape (n,) or (n, r)."""
+        self.flush()
         return self._solve(len(self.ops), b)
 
     # ---------------------------------------------------------------- updates
-    def border(self, B: np.ndarray, C: np.ndarray) -> None:
-        """Append rows/columns: the new matrix is ``[[A, B], [B^T, C]]``; B (n, m), C (m, m)."""
+    def border(self, B: np.ndarray, C: np.ndarray, g: np.ndarray | None = None) -> None:
+        """Append rows/columns: the new matrix is ``[[A, B], [B^T, C]]``; B (n, m), C (m, m).
+
+        ``g`` (m,) extends the tracked right-hand side."""
+        self.pending.append(("border", B, C, g))
+        self.update_rank += C.shape[0]
+        if self.b is not None:
+            self.flush()
+
+    def woodbury(self, U: np.ndarray, Cw: np.ndarray, db: np.ndarray | None = None) -> None:
+        """The new matrix is ``A + U Cw U^T``; U (n, r), Cw (r, r) symmetric.
+
+        ``db`` (n,) is the change of the tracked right-hand side."""
+        self.pending.append(("woodbury", U, Cw, db))
+        self.update_rank += U.shape[1]
+        if self.b is not None:
+            self.flush()
+
+    def flush(self) -> None:
+        """Apply the queued updates (or refactor when they are too many or unusable)."""
+        if not self.pending:
+            return
+        pending, self.pending = self.pending, []
+        if self.update_rank > max(8 * self.block, (self.n + sum(p[2].shape[0] for p in pending if p[0] == "border"))
+                                  // 4):
+            self._rebuild(pending)
+            return
+        try:
+            for op in pending:
+                (self._apply_border if op[0] == "border" else self._apply_woodbury)(*op[1:])
+        except LinAlgError:
+            self._rebuild(pending)
+
+    def _rebuild(self, pending: list[tuple]) -> None:
+        if self.b is not None:
+            for op in pending:   # the tracked right-hand side follows the database
+                if op[0] == "border":
+                    self.b = np.concatenate([self.b, op[3]])
+                elif op[3] is not None:
+                    self.b = self.b + op[3]
+        self.n_refactorizations += 1
+        self._factor()
+
+    def _apply_border(self, B: np.ndarray, C: np.ndarray, g: np.ndarray | None) -> None:
         m = C.shape[0]
+        n = self.n
         if not self.ops:
             W = solve_triangular(self.L, B, lower=True, check_finite=False)
             Ls, jit = _chol_small(C - W.T @ W, f"{self.what} (bordered block)")
+            if self.b is not None:
+                y = cho_solve((Ls, True), g - B.T @ self.x, check_finite=False)
+                top = self.x - solve_triangular(self.L, W @ y, lower=True, trans="T", check_finite=False)
             self.jitter = max(self.jitter, jit)
-            n = self.n
             L = np.zeros((n + m, n + m))
             L[:n, :n] = np.tril(self.L)
             L[n:, :n] = W.T
@@ -133,20 +202,46 @@ class _SPDSolver:
             self.L = L
             self.n0 = self.n = n + m
             self.version += 1
+        else:
+            Z = self._solve(len(self.ops), B)
+            Ls, jit = _chol_small(C - B.T @ Z, f"{self.what} (bordered block)")
+            self.jitter = max(self.jitter, jit)
+            if self.b is not None:
+                y = cho_solve((Ls, True), g - Z.T @ self.b, check_finite=False)
+                top = self.x - Z @ y
+            self.ops.append(("border", n, Z, Ls))
+            self.n += m
+        if self.b is not None:
+            self.b = np.concatenate([self.b, g])
+            self.x = np.concatenate([top, y])
+
+    def _apply_woodbury(self, U: np.ndarray, Cw: np.ndarray, db: np.ndarray | None) -> None:
+        r = U.shape[1]
+        track = self.b is not None
+        if r == 0:              # the matrix is unchanged: only the tracked right-hand side moved
+            if track and db is not None:
+                self.x = self.x + self._solve(len(self.ops), db)
+                self.b = self.b + db
             return
-        Z = self.solve(B)
-        Ls, jit = _chol_small(C - B.T @ Z, f"{self.what} (bordered block)")
-        self.jitter = max(self.jitter, jit)
-        self.ops.append(("border", self.n, Z, Ls))
-        self.n += m
-        self.update_rank += m
+        rhs = np.column_stack([U, db]) if track and db is not None else U
+        Zx = self._solve(len(self.ops), rhs)
+        Z = Zx[:, :r]
+        cap = lu_factor(np.eye(r) + Cw @ (U.T @ Z), check_finite=False)
+        if not np.all(np.isfinite(cap[0])) or np.min(np.abs(np.diag(cap[0]))) == 0.0:
+            raise LinAlgError("singular Woodbury capacitance")
+        self.ops.append(("woodbury", U, Z, cap, Cw))
+        if track:
+            x0 = self.x + Zx[:, r] if db is not None else self.x
+            self.x = x0 - Z @ lu_solve(cap, Cw @ (U.T @ x0), check_finite=False)
+            if db is not None:
+                self.b = self.b + db
 
     def quad_update(self, Kc: np.ndarray, Q: np.ndarray, M: int, O: int) -> np.ndarray:  # noqa: E741
-        """Add the pending updates to base-level quadratic blocks.
+        """Add the applied updates to base-level quadratic blocks (call `flush` first).
 
         Given ``Q`` (M, O, O), the diagonal O x O blocks of ``Kc[:, :n0] A_base^-1 Kc[:, :n0]^T``,
         return those of ``Kc A^-1 Kc^T`` for the current (updated) matrix A; Kc (M O, n).
-        Woodbury levels subtract ``(k Z) cap^-1 (k Z)^T``, bordered levels add
+        Woodbury levels subtract ``(k Z) cap^-1 Cw (k Z)^T``, bordered levels add
         ``(k_f Z - k_g) S^-1 (k_f Z - k_g)^T``; each costs O(M O n r).
         """
         n_cur = self.n0
@@ -159,21 +254,12 @@ class _SPDSolver:
                 Q = Q + np.einsum("mar,rmb->mab", W.reshape(M, O, m), Y.reshape(m, M, O))
                 n_cur = n_prev + m
             else:
-                _, U, Z, cap = op
+                _, U, Z, cap, Cw = op
                 r = Z.shape[1]
                 kz = Kc[:, :n_cur] @ Z                                       # (M O, r)
-                Y = lu_solve(cap, kz.T, check_finite=False)                  # (r, M O)
+                Y = lu_solve(cap, Cw @ kz.T, check_finite=False)             # (r, M O)
                 Q = Q - np.einsum("mar,rmb->mab", kz.reshape(M, O, r), Y.reshape(r, M, O))
         return Q
-
-    def woodbury(self, U: np.ndarray, Cw: np.ndarray) -> None:
-        """The new matrix is ``A + U Cw U^T``; U (n, r), Cw (r, r) symmetric and invertible with Cw^-1 = Cw."""
-        Z = self.solve(U)
-        cap = lu_factor(Cw + U.T @ Z, check_finite=False)
-        if not np.all(np.isfinite(cap[0])) or np.min(np.abs(np.diag(cap[0]))) == 0.0:
-            raise LinAlgError("singular Woodbury capacitance")
-        self.ops.append(("woodbury", U, Z, cap))
-        self.update_rank += U.shape[1]
 
 
 class KMP:
@@ -354,7 +440,6 @@ class KMP:
         self.t_range_ = (float(ts[0]), float(ts[-1]))
         self.ref_step_ = float(np.median(np.diff(ts))) if t.size > 1 else 0.0
         self.n_via_points_ = 0
-        self.n_refactorizations_ = 0
         self.jitter_ = {"mean": 0.0, "cov": 0.0}
         self._cov_solver = None
         self._quad_cache = None
@@ -366,11 +451,11 @@ class KMP:
 
     def _factor_mean(self) -> None:
         use_sigma = self.mean_regularizer == "covariance"
-        self._mean_solver = _SPDSolver(lambda: self._system(self._lam, use_sigma), "KMP mean system K + lam Sigma")
-        self.jitter_["mean"] = self._mean_solver.jitter
+        self._mean_solver = _SPDSolver(lambda: self._system(self._lam, use_sigma), "KMP mean system K + lam Sigma",
+                                       block=self.n_outputs_)
+        self._mean_solver.track(self.mu_.reshape(-1))       # alpha = (K + lam Sigma)^-1 mu, kept up to date
         if self._shares_cov():
             self._cov_solver = self._mean_solver
-            self.jitter_["cov"] = self._mean_solver.jitter
         else:
             self._cov_solver = None
         self._update_alpha()
@@ -378,12 +463,25 @@ class KMP:
     def _ensure_cov(self) -> _SPDSolver:
         if self._cov_solver is None:
             self._cov_solver = _SPDSolver(lambda: self._system(self._lam_cov, True),
-                                          "KMP covariance system K + lam_cov Sigma")
-            self.jitter_["cov"] = self._cov_solver.jitter
+                                          "KMP covariance system K + lam_cov Sigma", block=self.n_outputs_)
+        self._cov_solver.flush()
+        self.jitter_["cov"] = self._cov_solver.jitter
         return self._cov_solver
 
     def _update_alpha(self) -> None:
-        self.alpha_ = self._mean_solver.solve(self.mu_.reshape(-1)).reshape(self.mu_.shape)
+        self.alpha_ = self._mean_solver.x.reshape(self.mu_.shape)
+        self.jitter_["mean"] = self._mean_solver.jitter
+        if self._cov_solver is self._mean_solver:
+            self.jitter_["cov"] = self._mean_solver.jitter
+
+    @property
+    def n_refactorizations_(self) -> int:
+        """Full refactorisations after `fit` (only when the accumulated update rank grows large,
+        or a low-rank update is numerically unusable)."""
+        n = self._mean_solver.n_refactorizations
+        if self._cov_solver is not None and self._cov_solver is not self._mean_solver:
+            n += self._cov_solver.n_refactorizations
+        return n
 
     # ================================================================ prediction
     def predict(self, t_query: np.ndarray, return_cov: bool = False):
@@ -515,56 +613,39 @@ class KMP:
         N = self.t_.shape[0]
         dist = np.abs(self.t_ - tv)
         i = int(np.argmin(dist))
-        replace = bool(dist[i] < radius)
-        try:
-            if replace:
-                t_old, s_old = self.t_.copy(), self.sigma_[i].copy()
-                t_new = t_old.copy()
-                t_new[i] = tv
-                r_k = self._assemble(np.array([tv]), t_new) - self._assemble(np.array([t_old[i]]), t_old)
-                for solver, lam, use_sigma in self._solvers():
-                    R = r_k.copy()
-                    if use_sigma:
-                        R[:, i * O:(i + 1) * O] += lam * (sv - s_old)
-                    if not np.any(R):
-                        continue
-                    R[:, i * O:(i + 1) * O] *= 0.5
-                    Ei = np.zeros((N * O, O))
-                    Ei[i * O:(i + 1) * O] = np.eye(O)
-                    U = np.concatenate([Ei, R.T], axis=1)
-                    Cw = np.block([[np.zeros((O, O)), np.eye(O)], [np.eye(O), np.zeros((O, O))]])
-                    solver.woodbury(U, Cw)
-                self.t_[i], self.mu_[i], self.sigma_[i] = tv, muv, sv
-            else:
-                tt = np.array([tv])
-                B = self._assemble(self.t_, tt)                       # (N O, O)
-                Kvv = self._assemble(tt, tt)
-                for solver, lam, use_sigma in self._solvers():
-                    solver.border(B, Kvv + lam * (sv if use_sigma else np.eye(O)))
-                self.t_ = np.append(self.t_, tv)
-                self.mu_ = np.concatenate([self.mu_, muv[None]], axis=0)
-                self.sigma_ = np.concatenate([self.sigma_, sv[None]], axis=0)
-        except LinAlgError:
-            # the low-rank update was numerically unusable: rebuild from the updated database
-            if replace:
-                self.t_[i], self.mu_[i], self.sigma_[i] = tv, muv, sv
-            elif self.t_.shape[0] == N:
-                self.t_ = np.append(self.t_, tv)
-                self.mu_ = np.concatenate([self.mu_, muv[None]], axis=0)
-                self.sigma_ = np.concatenate([self.sigma_, sv[None]], axis=0)
-            self._refactor()
+        if dist[i] < radius:
+            # replace point i: its block row/column of K changes (new time) and its diagonal block
+            # (new covariance): Delta = E_i R' + R'^T E_i^T = U Cw U^T, rank 2 O
+            t_old, s_old, mu_old = self.t_.copy(), self.sigma_[i].copy(), self.mu_[i].copy()
+            t_new = t_old.copy()
+            t_new[i] = tv
+            r_k = self._assemble(np.array([tv]), t_new) - self._assemble(np.array([t_old[i]]), t_old)
+            self.t_[i], self.mu_[i], self.sigma_[i] = tv, muv, sv
+            db = np.zeros(N * O)
+            db[i * O:(i + 1) * O] = muv - mu_old
+            Ei = np.zeros((N * O, O))
+            Ei[i * O:(i + 1) * O] = np.eye(O)
+            Cw = np.block([[np.zeros((O, O)), np.eye(O)], [np.eye(O), np.zeros((O, O))]])
+            for solver, lam, use_sigma in self._solvers():
+                R = r_k.copy()
+                if use_sigma:
+                    R[:, i * O:(i + 1) * O] += lam * (sv - s_old)
+                if not np.any(R):
+                    if solver.b is not None and np.any(db):   # only the mean moved
+                        solver.woodbury(np.zeros((N * O, 0)), np.zeros((0, 0)), db=db)
+                    continue
+                R[:, i * O:(i + 1) * O] *= 0.5
+                solver.woodbury(np.concatenate([Ei, R.T], axis=1), Cw, db=db)
+        else:
+            tt = np.array([tv])
+            B = self._assemble(self.t_, tt)                       # (N O, O)
+            Kvv = self._assemble(tt, tt)
+            self.t_ = np.append(self.t_, tv)
+            self.mu_ = np.concatenate([self.mu_, muv[None]], axis=0)
+            self.sigma_ = np.concatenate([self.sigma_, sv[None]], axis=0)
+            for solver, lam, use_sigma in self._solvers():
+                solver.border(B, Kvv + lam * (sv if use_sigma else np.eye(O)), g=muv)
         self.n_via_points_ += 1
-        for solver, _, _ in self._solvers():
-            if solver.update_rank > max(8 * O, solver.n // 4):
-                self._refactor()
-                break
-
-    def _refactor(self) -> None:
-        had_cov = self._cov_solver is not None
-        self._factor_mean()
-        if had_cov:
-            self._ensure_cov()
-        self.n_refactorizations_ += 1
 
 
 # ==================================================================== Eq. 3

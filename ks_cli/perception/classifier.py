@@ -14,9 +14,8 @@ below ``min_confidence`` is labelled `UNKNOWN`.
 
 from __future__ import annotations
 
-from typing import Any
-
 import warnings
+from typing import Any
 
 import numpy as np
 

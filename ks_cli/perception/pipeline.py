@@ -124,7 +124,7 @@ class PerceivedObject:
         """The JSON summary of the object (issue 4's keys, metres)."""
         return {
             "label": self.label,
-            "confidence": float(self.confidence),
+            "confidence": float(self.confidence) if np.isfinite(self.confidence) else None,  # None: no classifier
             "n_points": int(self.n_points),
             "centroid": [float(v) for v in self.centroid],
             "centroid_raw": [float(v) for v in self.centroid_raw],

@@ -76,8 +76,9 @@ def voxel_down_sample(points: np.ndarray, voxel: float) -> np.ndarray:
 def fit_plane_lsq(points: np.ndarray) -> np.ndarray:
     """Least-squares (total least squares, SVD) plane (4,) through points (M, 3), unit normal."""
     c = points.mean(axis=0)
-    _, _, vt = np.linalg.svd(points - c, full_matrices=False)
-    n = vt[2]
+    d = points - c
+    _, vecs = np.linalg.eigh(d.T @ d)  # smallest eigenvector of the scatter matrix = the normal
+    n = vecs[:, 0]
     return np.concatenate([n, [-float(n @ c)]])
 
 
@@ -193,9 +194,9 @@ def peel_planes(
             # several objects that happen to be coplanar within the threshold
             from ks_cli.perception.clustering import euclidean_clusters
 
-            # on a grid of half the link length: bounded cost on a large floor or wall
-            pts_in = voxel_down_sample(sub[inl], connect_radius / 2.0)
-            comp = euclidean_clusters(pts_in, connect_radius, 1)
+            # on a grid of the link length (links up to 1.5 cells): bounded cost on a large floor or wall
+            pts_in = voxel_down_sample(sub[inl], connect_radius)
+            comp = euclidean_clusters(pts_in, 1.5 * connect_radius, 1)
             largest = _inplane_extent(pts_in[comp == 0], refit[:3])
             if min(largest) < min_extent or inl.size < min_fraction * n_total:
                 break

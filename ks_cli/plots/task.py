@@ -3,8 +3,9 @@ synergy coefficients over time with the KMP band (matplotlib, Agg backend)."""
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -50,7 +51,7 @@ def plot_task_run(path: str | Path, series: Mapping[str, np.ndarray], phase_name
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     spans = _phase_spans(t, ph)
     for a in axes:
-        for k, (t0, t1, p) in enumerate(spans):
+        for k, (t0, t1, _p) in enumerate(spans):
             if k % 2 == 0:
                 a.axvspan(t0, t1, color="0.93", lw=0)
     for t0, t1, p in spans:

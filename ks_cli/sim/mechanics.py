@@ -16,13 +16,14 @@ and nozzle (full radius) and, around the middle band, ``n_walls`` wall plates on
 joints with stiffness and damping (a compliant wall). Finger pressure pushes the plates in; the
 plates collide with the fingers, the table and other objects, not with each other (``contype=1
 conaffinity=2``). `PourModel` turns the plates' inward displacements into a squeezed volume
-``dV = eta * sum(A_wall * u_k)`` and the volume into flow: squeezing raises a pending volume
-(pressure) that escapes through the nozzle with time constant ``tau``; the escaping volume is
-ketchup only in proportion to how far the opening points down (``s = clip((c - c0)/(1 - c0), 0,
-1)`` with ``c = -z_bottle . z_world``), otherwise it is air; releasing the squeeze lets air back
-in (the pending volume never goes negative). Poured mass integrates ``density * s * flow`` up to
-the bottle's content. Upright or unsqueezed, nothing pours. (The bottle's rigid-body mass is
-not reduced as ketchup leaves: at most a few tens of grams of 117 g.)
+``dV = eta * sum(A_wall * u_k)``, which stands for the bottle's overpressure (the plates' springs
+are the elasticity of the wall and its content). Ketchup is a yield-stress fluid: it flows
+through the nozzle at ``Q = flow_gain * max(0, dV - yield_ml)`` (ml/s) while the squeeze lasts,
+and only in proportion to how far the opening points down (``s = clip((c - c0)/(1 - c0), 0,
+1)`` with ``c = -z_bottle . z_world``); upright or unsqueezed, nothing pours. Poured mass
+integrates ``density * s * Q`` up to the bottle's content. (Simplifications: the plates do not
+move further in as ketchup leaves, and the bottle's rigid-body mass is not reduced: at most a few
+tens of grams of 117 g.)
 
 Tray chambers
 -------------
@@ -78,20 +79,25 @@ def object_contact_forces(model: Any, data: Any, geoms: np.ndarray) -> dict[int,
     ncon = data.ncon
     if not ncon:
         return out
-    gset = np.asarray(geoms, dtype=int)
-    pair = data.contact.geom[:ncon]
-    in1 = np.isin(pair[:, 0], gset)
-    in2 = np.isin(pair[:, 1], gset)
-    hits = np.flatnonzero((in1 ^ in2) & (data.contact.efc_address[:ncon] >= 0))
+    con = data.contact
+    pair = con.geom[:ncon]
+    member = np.zeros(model.ngeom, dtype=bool)
+    member[np.asarray(geoms, dtype=int)] = True
+    in1 = member[pair[:, 0]]
+    in2 = member[pair[:, 1]]
+    hits = np.flatnonzero((in1 ^ in2) & (con.efc_address[:ncon] >= 0))
+    if not hits.size:
+        return out
+    frames = con.frame[:ncon]
     f6 = np.zeros(6)
     for i in hits:
         mujoco.mj_contactForce(model, data, int(i), f6)
-        f2 = data.contact.frame[i].reshape(3, 3).T @ f6[:3]  # force on geom2
+        f2 = frames[i].reshape(3, 3).T @ f6[:3]  # force on geom2
         if in2[i]:
             other, f = int(pair[i, 0]), f2
         else:
             other, f = int(pair[i, 1]), -f2
-        out[other] = out.get(other, np.zeros(3)) + f
+        out[other] = out[other] + f if other in out else f
     return out
 
 
@@ -137,7 +143,7 @@ class BreakageMonitor:
     def update(self, model: Any, data: Any) -> float:
         """Process the current step; returns the filtered pair force (N)."""
         forces = object_contact_forces(model, data, self.geoms)
-        self.raw_force = max((float(np.linalg.norm(f)) for f in forces.values()), default=0.0)
+        self.raw_force = max((math.sqrt(float(f @ f)) for f in forces.values()), default=0.0)
         self._hist[self._n % self.window_steps] = self.raw_force
         self._n += 1
         self.force = float(self._hist[: min(self._n, self.window_steps)].mean())
@@ -244,7 +250,8 @@ class PourParams:
     """Flow model of `PourModel`.
 
     volume_factor : eta, the fraction of plate area x displacement that is displaced volume.
-    tau : s, time constant of the outflow of the pending (squeezed) volume through the nozzle.
+    flow_gain : 1/s, nozzle flow per ml of squeeze beyond the yield volume.
+    yield_ml : ml of squeeze below which ketchup (a yield-stress fluid) does not flow.
     density : g/ml of ketchup.
     min_down : c0, cosine threshold: ketchup leaves only when ``-z_bottle . z_world > c0``
         (0.26: the opening at least 15 degrees below horizontal); full flow when inverted.
@@ -252,7 +259,8 @@ class PourParams:
     """
 
     volume_factor: float = 0.6
-    tau: float = 0.25
+    flow_gain: float = 0.6
+    yield_ml: float = 1.0
     density: float = 1.1
     min_down: float = 0.26
     content_g: float = 60.0
@@ -270,9 +278,8 @@ class PourModel:
     Attributes
     ----------
     poured_g : float  ketchup poured so far (g).
-    flow_g_s : float  ketchup flow now (g/s).
-    pending_ml : float  squeezed volume not yet expelled (ml).
-    squeeze_ml : float  current squeeze volume (ml).
+    flow_g_s : float  ketchup flow in the last update (g/s).
+    squeeze_ml : float  squeeze volume at the last update (ml).
     """
 
     def __init__(self, model: Any, bottle: str = "ketchup", params: PourParams = PourParams()) -> None:
@@ -301,9 +308,7 @@ class PourModel:
     def reset(self) -> None:
         self.poured_g = 0.0
         self.flow_g_s = 0.0
-        self.pending_ml = 0.0
         self.squeeze_ml = 0.0
-        self._last_ml: float | None = None
 
     def wall_displacement(self, data: Any) -> np.ndarray:
         """Inward displacement of each wall plate (n_walls,) (m)."""
@@ -322,20 +327,19 @@ class PourModel:
         c0 = self.params.min_down
         return float(np.clip((self.downwardness(data) - c0) / (1.0 - c0), 0.0, 1.0))
 
+    def flow_rate(self, data: Any) -> float:
+        """Ketchup flow now (g/s): ``density * s * flow_gain * max(0, dV - yield_ml)``."""
+        p = self.params
+        if self.poured_g >= p.content_g:
+            return 0.0
+        return p.density * self.pour_fraction(data) * p.flow_gain * max(0.0, self.squeeze_volume(data) - p.yield_ml)
+
     def update(self, model: Any, data: Any, dt: float | None = None) -> float:
         """Advance the flow by ``dt`` (default the model's timestep); returns the flow (g/s)."""
         dt = float(model.opt.timestep) if dt is None else float(dt)
-        p = self.params
-        v = self.squeeze_volume(data)
-        dv = 0.0 if self._last_ml is None else v - self._last_ml
-        self._last_ml = v
-        self.squeeze_ml = v
-        self.pending_ml = max(0.0, self.pending_ml + dv)
-        out_ml = self.pending_ml * (1.0 - math.exp(-dt / p.tau))
-        self.pending_ml -= out_ml
-        s = self.pour_fraction(data)
-        remaining = max(0.0, p.content_g - self.poured_g)
-        grams = min(remaining, p.density * s * out_ml)
+        self.squeeze_ml = self.squeeze_volume(data)
+        rate = self.flow_rate(data)
+        grams = min(max(0.0, self.params.content_g - self.poured_g), rate * dt)
         self.poured_g += grams
         self.flow_g_s = grams / dt if dt > 0 else 0.0
         return self.flow_g_s

@@ -355,7 +355,8 @@ def robot_fragment_from_file(path: str | Path, joint_map: Mapping[str, str], han
     Parameters
     ----------
     path : an MJCF file whose ``<worldbody>`` holds the robot (asset ``file=`` paths are resolved
-        against the file's folder and its ``<compiler meshdir/texturedir/assetdir>``).
+        against the file's folder and its ``<compiler meshdir/texturedir/assetdir>``); it must
+        declare ``<compiler angle="radian"/>``. Its ``<option>`` is ignored (the world's applies).
     joint_map : maps this project's names to the file's names: ``panda_joint1..7``,
         ``panda_actuator1..7``, each ``hand.joints`` name (the hand actuator) and
         ``<joint>_joint`` (the joint it drives), ``thumb_pad`` .. ``little_pad`` (pad geoms;
@@ -381,6 +382,9 @@ def robot_fragment_from_file(path: str | Path, joint_map: Mapping[str, str], han
     if unknown:
         raise KsError(f"joint map has unknown keys {unknown}", path)
     comp = root.find("compiler")
+    if comp is None or comp.get("angle", "degree") != "radian":
+        raise KsError('MJCF angles must be in radians: add <compiler angle="radian"/> (the assembled world uses '
+                      "radians; MJCF's default is degrees)", path)
     dirs = {"mesh": "", "hfield": "", "texture": "", "skin": ""}
     if comp is not None:
         base = comp.get("assetdir", "")
@@ -417,7 +421,7 @@ def robot_fragment_from_file(path: str | Path, joint_map: Mapping[str, str], han
 
 
 # ------------------------------------------------------------------------------- handles
-@dataclass
+@dataclass(eq=False)
 class RobotHandles:
     """Index arrays of the robot in a compiled model, for fast access every control step.
 

@@ -612,6 +612,7 @@ class Episode:
         # lift
         up = np.array([0.0, 0.0, 1.0])
         p_lift = self.p_grasp + up * mo.lift_height
+        self.t_lift = float(self.data.time)
         self._move("lift", self.p_grasp, self.R_grasp, p_lift, self.R_grasp, held=True, speed=mo.speed * 0.6)
         # carry: object above the receptacle at carry height
         table = self.layout.object_pos[2] - self.spec.half_height
@@ -842,6 +843,7 @@ class Episode:
         self.theta_cmd = posture(e, self.ref.E, self.ref.theta0, self.hand.lower, self.hand.upper)
         h.set_arm_ctrl(d, self.q_cmd)
         h.set_hand_ctrl(d, self.theta_cmd)
+        self._disturb(held)
         for _ in range(self.n_sub):
             mujoco.mj_step(m, d)
         if self.mech is not None:
@@ -884,6 +886,17 @@ class Episode:
         normals = self._object_centre_estimate()[None, :] - pads
         return to_contact_frames(fw, normals)
 
+    def _disturb(self, held: bool) -> None:
+        """The randomised external push on the held object (a robust-grasping disturbance)."""
+        lay = self.layout
+        if lay.disturbance is None or not held or not hasattr(self, "t_lift"):
+            return
+        t0 = self.t_lift + lay.disturbance_delay
+        on = t0 <= self.data.time < t0 + self.cfg.randomize.disturbance_duration
+        self.data.xfrc_applied[self.obj_body, :3] = lay.disturbance if on else 0.0
+        if on:
+            self.metrics["disturbance_N"] = float(np.linalg.norm(lay.disturbance))
+
     def _open_video(self) -> None:
         import mujoco
 
@@ -923,8 +936,14 @@ class Episode:
         return self.mech.squeeze_force_target if self.mech else 0.0
 
     def _check_state(self) -> None:
+        """A non-finite or diverging state ends the run. MuJoCo resets the data itself when it
+        meets a NaN (and counts a warning), so its warning counters are checked too."""
+        import mujoco
+
         d = self.data
-        if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))) or np.max(np.abs(d.qvel)) > 1e4:
+        bad = sum(int(d.warning[w].number) for w in (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
+                                                      mujoco.mjtWarning.mjWARN_BADQACC))
+        if bad or not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))) or np.max(np.abs(d.qvel)) > 1e4:
             raise _Fail(f"unstable simulation (non-finite or diverging state at t = {d.time:.3f} s)")
 
     def _monitor(self, phase: str, held: bool) -> None:

@@ -57,21 +57,27 @@ def pad_contact_forces(model: Any, data: Any, pad_geoms: np.ndarray) -> tuple[np
     count = np.zeros(P, dtype=int)
     ncon = data.ncon
     if ncon:
-        geom = data.contact.geom[:ncon]
-        efc = data.contact.efc_address[:ncon]
-        f6 = np.zeros(6)
-        for k, g in enumerate(pad_geoms):
-            hits = np.flatnonzero(((geom[:, 0] == g) | (geom[:, 1] == g)) & (efc >= 0))
-            for i in hits:
+        con = data.contact
+        geom = con.geom[:ncon]
+        lut = np.full(model.ngeom, -1, dtype=int)
+        lut[pad_geoms] = np.arange(P)
+        k1, k2 = lut[geom[:, 0]], lut[geom[:, 1]]
+        hits = np.flatnonzero(((k1 >= 0) | (k2 >= 0)) & (con.efc_address[:ncon] >= 0))
+        if hits.size:
+            frames = con.frame[:ncon]
+            pos = con.pos[:ncon]
+            f6 = np.zeros(6)
+            for i in hits:  # a loop beats vectorising for the few contacts of five pads
                 mujoco.mj_contactForce(model, data, int(i), f6)
-                frame = data.contact.frame[i].reshape(3, 3)
-                f_on_geom2 = frame.T @ f6[:3]
-                f = f_on_geom2 if geom[i, 0] == g else -f_on_geom2
-                force[k] += f
+                f_on_geom2 = frames[i].reshape(3, 3).T @ f6[:3]
                 w = abs(f6[0])
-                wpoint[k] += w * data.contact.pos[i]
-                wsum[k] += w
-                count[k] += 1
+                # a pad pushes with +f on geom2 when it is geom1, and receives +f when it is geom2
+                for k, sign in ((k1[i], 1.0), (k2[i], -1.0)):
+                    if k >= 0:
+                        force[k] += sign * f_on_geom2
+                        wpoint[k] += w * pos[i]
+                        wsum[k] += w
+                        count[k] += 1
     point = data.geom_xpos[pad_geoms].copy()
     ok = wsum > 0
     point[ok] = wpoint[ok] / wsum[ok, None]

@@ -189,6 +189,8 @@ class RandomizeConfig:
     mass: float               # relative, uniform +-
     friction: float           # relative, uniform +-
     noise_scale: float        # sensor noise multiplied by U(1, 1 + noise_scale)
+    disturbance: float        # N: peak of a random push on the held object (0: none)
+    disturbance_duration: float  # s
 
 
 @dataclass(frozen=True)
@@ -326,7 +328,9 @@ def parse_task_config(raw: dict[str, Any], source: str = "<config>") -> TaskConf
     s = _Section(raw, "randomize", path)
     rnd = RandomizeConfig(position=s.num("position", lo=0.0, hi=0.1), yaw_deg=s.num("yaw_deg", lo=0.0, hi=180.0),
                           mass=s.num("mass", lo=0.0, hi=0.9), friction=s.num("friction", lo=0.0, hi=0.9),
-                          noise_scale=s.num("noise_scale", lo=0.0))
+                          noise_scale=s.num("noise_scale", lo=0.0),
+                          disturbance=s.num("disturbance", lo=0.0, hi=20.0),
+                          disturbance_duration=s.num("disturbance_duration", lo=0.0, hi=2.0))
     s.done()
 
     s = _Section(raw, "success", path)

@@ -66,6 +66,8 @@ class SceneLayout:
     target_yaw: float
     mass: float
     friction: float
+    disturbance: np.ndarray | None = None   # (3,) N, the push on the held object
+    disturbance_delay: float = 0.0          # s after the lift starts
 
 
 def nominal_layout(cfg: TaskConfig) -> SceneLayout:
@@ -88,7 +90,14 @@ def random_layout(cfg: TaskConfig, rng: np.random.Generator) -> SceneLayout:
     dxy = rng.uniform(-r.position, r.position, size=2)
     dyaw = np.deg2rad(rng.uniform(-r.yaw_deg, r.yaw_deg))
     tdxy = rng.uniform(-r.position, r.position, size=2) * 0.5
+    push = None
+    if r.disturbance > 0:
+        d = rng.normal(size=3)
+        d /= np.linalg.norm(d)
+        push = d * r.disturbance * rng.uniform(0.5, 1.0)
+    delay = float(rng.uniform(0.3, 2.0))
     return replace(base,
+                   disturbance=push, disturbance_delay=delay,
                    object_pos=base.object_pos + np.array([dxy[0], dxy[1], 0.0]),
                    object_yaw=base.object_yaw + dyaw,
                    target_pos=base.target_pos + np.array([tdxy[0], tdxy[1], 0.0]),

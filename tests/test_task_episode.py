@@ -1,0 +1,139 @@
+"""Headless task episodes and the `ks run-task` command (in-process)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from ks_cli.cli import app, main
+from ks_cli.config import load_hand
+from ks_cli.errors import KsError
+from ks_cli.sim.runner import (
+    Episode,
+    EpisodeOptions,
+    SynergyReference,
+    check_reference,
+    reference_from_model,
+    wilson_interval,
+)
+from ks_cli.sim.task_config import load_task_config
+
+
+@pytest.fixture(scope="module")
+def model_path(tmp_path_factory, repo_dir):
+    """A synergy model fitted on the shipped sample demonstrations (ingest -> fit)."""
+    csv = repo_dir / "sample_data" / "demos" / "csv"
+    if not csv.is_dir():
+        pytest.skip("sample demonstrations are absent")
+    d = tmp_path_factory.mktemp("task")
+    demos, model = d / "demos.h5", d / "model.h5"
+    assert main(["ingest", str(csv), "--out", str(demos)]) == 0
+    assert main(["fit", str(demos), "--out", str(model)]) == 0
+    return model
+
+
+@pytest.fixture(scope="module")
+def egg_reference(model_path):
+    from ks_cli.io.synergy_model import load_synergy_model
+
+    return reference_from_model(load_synergy_model(model_path), "egg")
+
+
+def test_egg_episode_headless(egg_reference):
+    """The egg task end to end with ground-truth poses: placed, regulated near the paper's range."""
+    hand = load_hand()
+    cfg = load_task_config("egg")
+    res = Episode(cfg, hand, egg_reference, None, EpisodeOptions(perception=False, log_rate=50.0)).run()
+    assert res.success, res.reason
+    m = res.metrics
+    assert m["place_error"] < cfg.success.place_tolerance
+    assert not m["broken"] and not m["dropped"]
+    assert 2.0 < m["grip_force_mean"] < 3.4          # paper: ~2.4-3.2 N
+    assert m["grip_force_peak"] < cfg.object.force_limit
+    s = res.series
+    assert s["fingertip_force"].shape[1:] == (5, 3)
+    assert s["synergy"].shape[1] == egg_reference.k
+    assert np.all(np.isfinite(s["arm_q"]))
+
+
+def test_unstable_simulation_is_a_failed_run(egg_reference):
+    hand = load_hand()
+    cfg = load_task_config("egg")
+    ep = Episode(cfg, hand, egg_reference, None, EpisodeOptions(perception=False))
+
+    def perceive_then_blow_up():
+        out = Episode._perceive(ep)
+        ep.data.qvel[:] = np.nan
+        return out
+
+    ep._perceive = perceive_then_blow_up
+    res = ep.run()
+    assert not res.success
+    assert "unstable simulation" in res.reason
+
+
+def test_reference_from_another_hand_is_refused(egg_reference):
+    hand = load_hand()
+    r = egg_reference
+    other = SynergyReference(joints=r.joints[:5], E=r.E[:5], theta0=r.theta0[:5], t=r.t, mu=r.mu, sigma=r.sigma,
+                             tau_pre=r.tau_pre, tau_grasp=r.tau_grasp, tau_manip=r.tau_manip, e_grasp=r.e_grasp)
+    with pytest.raises(KsError, match="5 joints"):
+        check_reference(other, hand, "model.h5")
+
+
+def test_wilson_interval():
+    lo, hi = wilson_interval(95, 100)
+    assert lo == pytest.approx(0.8883, abs=1e-3) and hi == pytest.approx(0.9785, abs=1e-3)
+    assert wilson_interval(0, 0) == (0.0, 1.0)
+
+
+runner = CliRunner()
+
+
+def test_cli_unknown_task_exit_2(model_path):
+    res = runner.invoke(app, ["run-task", "omelette", "--model", str(model_path)], standalone_mode=False)
+    assert isinstance(res.exception, KsError)
+    assert main(["run-task", "omelette", "--model", str(model_path)]) == 2
+
+
+def test_cli_model_from_other_hand_exit_2(model_path, tmp_path, repo_dir, capsys):
+    hand = (repo_dir / "pipelines" / "hand.toml").read_text()
+    hand = hand.replace('joints = ["thumb_rotation", "thumb_flexion", "index", "middle", "ring", "little"]',
+                        'joints = ["thumb_rotation", "thumb_flexion", "index", "middle", "ring", "little", "wrist"]')
+    hand = hand.replace("lower = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]", "lower = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]")
+    hand = hand.replace("upper = [1.30, 0.90, 1.60, 1.60, 1.60, 1.60]", "upper = [1.30, 0.90, 1.60, 1.60, 1.60, 1.60, 1.0]")
+    hand = hand.replace("nominal = [0.75, 0.35, 0.60, 0.60, 0.60, 0.60]", "nominal = [0.75, 0.35, 0.60, 0.60, 0.60, 0.60, 0.5]")
+    p = tmp_path / "hand7.toml"
+    p.write_text(hand)
+    code = main(["run-task", "egg", "--model", str(model_path), "--hand", str(p), "--no-perception",
+                 "--out", str(tmp_path / "r.h5")])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert "6 joints" in err and "7 joints" in err and str(model_path) in err
+
+
+def test_cli_bad_config_exit_2(model_path, tmp_path, repo_dir, capsys):
+    text = (repo_dir / "pipelines" / "egg.toml").read_text().replace("mass = 0.068", "mass = -0.068")
+    p = tmp_path / "egg.toml"
+    p.write_text(text)
+    code = main(["run-task", "egg", "--model", str(model_path), "--config", str(p), "--no-perception"])
+    assert code == 2
+    assert "'mass' must be > 0" in capsys.readouterr().err
+
+
+def test_cli_run_task_json_and_artifact(model_path, tmp_path):
+    from ks_cli.io.task_run import read_task_run
+
+    out = tmp_path / "run.h5"
+    png = tmp_path / "run.png"
+    res = runner.invoke(app, ["run-task", "egg", "--model", str(model_path), "--no-perception", "--out", str(out),
+                              "--png", str(png), "--json"])
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.stdout)
+    assert doc["success"] is True and doc["metrics"]["grip_force_mean"] > 0
+    run = read_task_run(out)
+    assert run["attrs"]["success"] and run["series"]["fingertip_force"].shape[1:] == (5, 3)
+    assert png.stat().st_size > 10_000
