@@ -20,7 +20,7 @@ _CROP = typer.Option(None, "--crop-box", metavar="XMIN,YMIN,ZMIN,XMAX,YMAX,ZMAX"
 _PLANE_THR = typer.Option(0.007, "--plane-threshold", help="RANSAC plane inlier distance in metres; points lower "
                           "than this above the table are removed too.", min=0.0)
 _PLANE_IT = typer.Option(200, "--plane-iterations", help="RANSAC iterations per plane.", min=1)
-_RANSAC_SAMPLE = typer.Option(5000, "--ransac-sample", help="RANSAC scores hypotheses on this many random points "
+_RANSAC_SAMPLE = typer.Option(2000, "--ransac-sample", help="RANSAC scores hypotheses on this many random points "
                               "(0 = all); inliers are then taken from the whole cloud.", min=0)
 _MAX_PLANES = typer.Option(3, "--max-planes", help="Peel off up to N planes, largest first (table, floor, walls).", min=1)
 _STOP_FRAC = typer.Option(0.2, "--plane-stop-fraction", help="Stop peeling planes when fewer than this fraction "

@@ -67,7 +67,7 @@ class PerceptionParams:
     crop_box: tuple[float, float, float, float, float, float] | None = None
     plane_threshold: float = 0.007
     plane_iterations: int = 200
-    ransac_sample: int = 5_000
+    ransac_sample: int = 2_000
     max_planes: int = 3
     plane_stop_fraction: float = 0.2
     plane_min_extent: float = 0.25
@@ -240,7 +240,7 @@ def perceive(
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise KsError(f"expected points of shape (N, 3), got {pts.shape}")
     n_input = len(pts)
-    finite = np.all(np.isfinite(pts), axis=1)
+    finite = np.isfinite(pts.sum(axis=1))  # NaN and inf propagate through the sum
     n_invalid = int(n_input - finite.sum())
     if not finite.all():
         pts = pts[finite]

@@ -62,10 +62,12 @@ def voxel_down_sample(points: np.ndarray, voxel: float) -> np.ndarray:
     points = np.asarray(points, dtype=np.float64)
     if voxel <= 0 or len(points) == 0:
         return points
-    cells = np.floor(points / voxel).astype(np.int64)
+    cells = np.floor(points * (1.0 / voxel)).astype(np.int64)
     cells -= cells.min(axis=0)
     dims = cells.max(axis=0) + 1
     key = (cells[:, 0] * dims[1] + cells[:, 1]) * dims[2] + cells[:, 2]
+    if int(np.prod(dims)) < 2**31:
+        key = key.astype(np.int32)  # sorts faster
     _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
     out = np.zeros((counts.size, 3))
     for k in range(3):
@@ -105,7 +107,7 @@ def _inplane_extent(points: np.ndarray, normal: np.ndarray) -> np.ndarray:
 
 
 def ransac_plane(points: np.ndarray, threshold: float, iterations: int, seed: int,
-                 max_sample: int = 10_000) -> tuple[np.ndarray, np.ndarray]:
+                 max_sample: int = 2_000) -> tuple[np.ndarray, np.ndarray]:
     """Open3D RANSAC plane on points (N, 3): (coefficients (4,), inlier indices), seeded.
 
     Hypotheses are scored on a random subset of ``max_sample`` points when the cloud is larger
@@ -120,7 +122,7 @@ def ransac_plane(points: np.ndarray, threshold: float, iterations: int, seed: in
     sample = pts
     if 0 < max_sample < len(pts):
         rng = np.random.default_rng(int(seed))
-        sample = pts[np.sort(rng.choice(len(pts), size=max_sample, replace=False))]
+        sample = pts[np.sort(rng.integers(0, len(pts), size=max_sample))]  # with replacement: O(max_sample)
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(sample))
     o3d.utility.random.seed(int(seed))
     model, inliers = pcd.segment_plane(distance_threshold=float(threshold), ransac_n=3,
@@ -141,7 +143,7 @@ def peel_planes(
     *,
     min_extent: float = 0.25,
     min_fraction: float = 0.05,
-    max_sample: int = 10_000,
+    max_sample: int = 2_000,
     connect_radius: float = 0.012,
     viewpoint: np.ndarray | None = None,
     up: np.ndarray | None = None,

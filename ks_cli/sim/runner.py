@@ -338,6 +338,7 @@ class Episode:
         truth = {"object_pos": self.data.xpos[self.obj_body].copy(),
                  "object_yaw": self.layout.object_yaw,
                  "target_pos": self.layout.target_pos.copy(), "target_yaw": self.layout.target_yaw}
+        self._camera = None
         if not (self.opt.perception and self.cfg.perception.enabled):
             return {**truth, "object_width": None, "source": "ground_truth", "long_axis": _yaw_axis(truth["object_yaw"])}
         from ks_cli.perception.pipeline import perceive
@@ -354,6 +355,7 @@ class Episode:
                                max_range=noise.max_range)
         cam = DepthCamera(self.model, intr, look_at(pc.camera_position, pc.camera_target), noise,
                           seed=int(self.rng.integers(2 ** 31)))
+        self._camera = cam
         mujoco.mj_forward(self.model, self.data)
         points, _ = cam.capture(self.data)
         from ks_cli.perception.pipeline import PerceptionParams
@@ -361,6 +363,7 @@ class Episode:
         trained = (getattr(self.classifier, "training_config_", None) or {}).get("perception")
         params = PerceptionParams.from_dict(trained) if trained else PerceptionParams()
         params = replace(params, seed=int(self.opt.seed) % (2 ** 31))
+        self._perception_params = params
         try:
             result = perceive(points, params, self.classifier, viewpoint=np.asarray(pc.camera_position, dtype=float))
         except KsError as exc:
@@ -649,6 +652,12 @@ class Episode:
             place_obj = np.array([self.place_xy[0], self.place_xy[1], self.rim_z + mo.place_height])
         else:
             place_obj = np.array([carry_obj[0], carry_obj[1], table + self.spec.half_height + mo.place_height])
+        seen = self._reperceive_held(carry_obj) if cfg.task in ("egg", "grape") else None
+        held_obj = carry_obj if seen is None else np.array([seen[0], seen[1], carry_obj[2]])
+        if seen is not None:   # correct the placement for the object's shift in the hand
+            p_m2 = p_m + (carry_obj - held_obj)
+            self._move("manipulate", p_m, R_m, p_m2, R_m, held=True, speed=mo.speed * 0.5)
+            p_m = p_m2
         p_place = p_m + (place_obj - carry_obj)
         self._move("place", p_m, R_m, p_place, R_m, held=True, speed=mo.speed * 0.5)
         self._release()
@@ -658,6 +667,29 @@ class Episode:
         self._move("retreat", p_place, R_m, p_ret, R_m, speed=mo.speed)
         self._run_phase_hold("done", 0.5 if cfg.task != "ketchup" else 0.2, hold_hand=True)
         return self._evaluate()
+
+    def _reperceive_held(self, expected: np.ndarray) -> np.ndarray | None:
+        """Perception again before placing: the held object's centre seen by the camera (the robot
+        is invisible to it), the cluster nearest to where the controller expects it; None when
+        perception is off or nothing is found within 5 cm."""
+        if getattr(self, "_camera", None) is None:
+            return None
+        from ks_cli.perception.pipeline import perceive
+
+        points, _ = self._camera.capture(self.data)
+        try:
+            res = perceive(points, self._perception_params, None,
+                           viewpoint=np.asarray(self.cfg.perception.camera_position, dtype=float))
+        except KsError:
+            return None
+        best = None
+        for o in res.objects:
+            dist = float(np.linalg.norm(np.asarray(o.centroid) - expected))
+            if dist < 0.05 and (best is None or dist < best[0]):
+                best = (dist, np.asarray(o.centroid, dtype=float))
+        if best is not None:
+            self.metrics["replace_correction"] = float(np.linalg.norm(best[1][:2] - expected[:2]))
+        return None if best is None else best[1]
 
     def _egg_yaw_goal(self) -> float:
         """Yaw (rad) that turns the egg's long axis onto the nearest chamber diagonal, plus the
