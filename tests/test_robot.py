@@ -166,25 +166,28 @@ def test_stable_at_1ms_tracking_and_coupling(hand):
 
 
 def test_hand_closing_on_object_reaches_a_few_newtons(hand):
-    """A fixed block between thumb and fingers: the servos saturate at a few newtons."""
+    """A fixed sphere between thumb, index and middle: the servos saturate at a few newtons."""
     from ks_cli.sim.tactile import TactileArray
 
-    best = None
-    for s in np.linspace(0.0, 1.0, 101):  # closing path: thumb rotation held, the rest closing
-        theta = hand.nominal + s * (hand.upper - hand.nominal)
-        theta[0] = hand.nominal[0]
-        p = fingertip_positions(hand, theta)
-        gap = abs(np.linalg.norm(p[0] - 0.5 * (p[1] + p[2])) - 0.044)
-        if best is None or gap < best[0]:
-            best = (gap, 0.5 * (p[0] + 0.5 * (p[1] + p[2])))
-    centre = best[1]
+    open_ = hand.lower.copy()
+    open_[0] = hand.nominal[0]  # closing path: thumb rotation held, the rest closing from open
+    centre = None
+    for s in np.linspace(0.0, 1.0, 201):
+        p = fingertip_positions(hand, open_ + s * (hand.upper - open_))
+        if np.linalg.norm(p[0] - 0.5 * (p[1] + p[2])) <= 0.046:  # first touch of a 44 mm sphere
+            centre = 0.5 * (p[0] + 0.5 * (p[1] + p[2]))
+            s_touch = s
+            break
+    assert centre is not None
     block = MjcfFragment(worldbody=(
         f'<body name="block" pos="{centre[0]} {centre[1]} {centre[2] + 0.5}">'
         '<geom name="block" type="sphere" size="0.022" friction="0.8 0.005 0.0001"/></body>'))
     model, data, H = build_robot(hand, [block], arm=False, base_pos=(0.0, 0.0, 0.5))
+    H.set_hand_theta(data, open_)
     tact = TactileArray(model, H.pad_geoms, noise_std_n=0.0)
-    target = hand.upper.copy()
-    target[0] = hand.nominal[0]
+    # squeeze: command 0.3 of the path beyond the touch (about 0.3-0.5 rad per joint)
+    target = open_ + min(1.0, s_touch + 0.3) * (hand.upper - open_)
+    target[4:] = open_[4:]  # a tripod grasp: ring and little stay open
     H.set_hand_ctrl(data, target)
     for _ in range(1000):
         mujoco.mj_step(model, data)

@@ -166,7 +166,8 @@ def generate_calibration(hand: HandConfig, *, n_samples: int = 400, seed: int = 
     forces (`ks_cli.sim.tactile.TactileArray.true_forces`), the joint angles and the currents
     ``actuator_force / (n K_m)`` are recorded; sensor noise (``noise_std_n``, default the
     ``[tactile]`` value) is added to the readings. A press whose pad force exceeds the sensor
-    range (an obstacle wedged against a pad's edge) is discarded and drawn again.
+    range or pulls on a pad (normal < -0.5 N: an obstacle wedged against a pad's edge or behind
+    it) is discarded and drawn again.
     """
     import mujoco
 
@@ -219,8 +220,8 @@ def generate_calibration(hand: HandConfig, *, n_samples: int = 400, seed: int = 
         data.ctrl[H.hand_act] = np.clip(th_c + rng.uniform(0.0, squeeze_max, J), hand.lower, hand.upper)
         mujoco.mj_step(model, data, nstep=n_steps)
         f = tact.true_forces(model, data)
-        if not np.all(np.isfinite(f)) or np.linalg.norm(f, axis=1).max() > range_n:
-            continue  # an obstacle wedged against a pad's edge: not a calibration press
+        if not np.all(np.isfinite(f)) or np.linalg.norm(f, axis=1).max() > range_n or f[:, 0].min() < -0.5:
+            continue  # an obstacle wedged against a pad's edge or behind it: not a calibration press
         readings[s] = f
         noisy[s] = f + (rng.normal(0.0, noise_std_n, f.shape) if noise_std_n > 0 else 0.0)
         theta[s] = H.hand_theta(data)

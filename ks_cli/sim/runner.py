@@ -837,8 +837,14 @@ class Episode:
         self.phase = phase
         # arm: one DLS step on the commanded posture
         pc, Rc, J = self._palm_fk(self.q_cmd)
+        err_full = pose_error(pc, Rc, p_t, R_t)
+        if np.linalg.norm(err_full[:3]) > 0.03 or np.linalg.norm(err_full[3:]) > 0.3:
+            raise _Fail(f"arm cannot follow the '{phase}' motion (tracking error "
+                        f"{np.linalg.norm(err_full[:3]) * 1000:.0f} mm, {np.degrees(np.linalg.norm(err_full[3:])):.0f} deg)")
         err = pose_error(pc, Rc, p_t, R_t, max_pos=0.02, max_rot=0.1)
-        self.q_cmd = dls_step(J, err, self.q_cmd, self.q_lower, self.q_upper, damping=0.02, max_step=0.05)
+        # the null-space pull toward the home posture keeps the joints away from their limits
+        self.q_cmd = dls_step(J, err, self.q_cmd, self.q_lower, self.q_upper, damping=0.02, max_step=0.05,
+                              q_rest=self.q_home, null_gain=0.004)
         # sensors
         self.reading = self.tactile.update(m, d)
         rd = self.reading
