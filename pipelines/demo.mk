@@ -6,7 +6,7 @@ OUT ?= build/demo
 SAMPLE := sample_data
 
 .PHONY: all
-all: $(OUT)/demos.h5 $(OUT)/model.h5 $(OUT)/kernels.h5 $(OUT)/fig4.png $(OUT)/classifier.h5 $(OUT)/scene.h5
+all: $(OUT)/demos.h5 $(OUT)/model.h5 $(OUT)/kernels.h5 $(OUT)/fig4.png $(OUT)/classifier.h5 $(OUT)/scene.h5 $(OUT)/run_egg.h5
 	@echo "demo artifacts in $(OUT)/:"; ls -1 $(OUT)
 
 $(OUT):
@@ -35,3 +35,25 @@ $(OUT)/classifier.h5: $(SAMPLE)/clouds/train_dataset.h5 | $(OUT)
 
 $(OUT)/scene.h5: $(SAMPLE)/clouds/scene_000.pcd $(SAMPLE)/clouds/scene_000_extrinsic.json $(OUT)/classifier.h5
 	$(KS) perceive $< --extrinsic $(SAMPLE)/clouds/scene_000_extrinsic.json --classifier $(OUT)/classifier.h5 --seed 0 --out $@ --ply $(OUT)/scene_segmentation.ply --png $(OUT)/scene.png --force
+
+# --- tasks (issue 5): headless MuJoCo episodes with visuo-tactile control ----------------------
+# Each task from the sample data: ingest -> fit (model.h5), train-svm (classifier.h5) -> run-task.
+# run-task prints the metrics; a failed task exits 1 and its run file is removed so that the next
+# make runs it again.
+TASK_INPUTS := $(OUT)/model.h5 $(OUT)/classifier.h5 pipelines/hand.toml
+.PHONY: task-egg task-ketchup task-grape
+task-egg: $(OUT)/run_egg.h5
+task-ketchup: $(OUT)/run_ketchup.h5
+task-grape: $(OUT)/run_grape.h5
+
+# The grape needs a richer synergy subspace: with the paper's 2 synergies the hand has no posture
+# that pinches a 20 mm grape on the table with its pads (the fingers curl past vertical and dig
+# into the table), with 4 it has (docs/tasks.md).
+$(OUT)/model4.h5: $(OUT)/demos.h5 pipelines/hand.toml
+	$(KS) fit $< --hand pipelines/hand.toml --n-synergies 4 --nominal config --components auto --points 100 --seed 0 --out $@ --force
+
+$(OUT)/run_grape.h5: $(OUT)/model4.h5 $(OUT)/classifier.h5 pipelines/hand.toml pipelines/grape.toml
+	$(KS) run-task grape --model $(OUT)/model4.h5 --classifier $(OUT)/classifier.h5 --seed 0 --out $@ --png $(OUT)/run_grape.png --force || (rm -f $@; exit 1)
+
+$(OUT)/run_%.h5: $(TASK_INPUTS) pipelines/%.toml
+	$(KS) run-task $* --model $(OUT)/model.h5 --classifier $(OUT)/classifier.h5 --seed 0 --out $@ --png $(OUT)/run_$*.png --force || (rm -f $@; exit 1)

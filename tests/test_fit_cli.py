@@ -99,11 +99,15 @@ def test_fit_velocity_option(tmp_path, capsys):
     (["--objects", "teapot"], None, "no demonstration of object(s) teapot"),
     ([], "one", "at least 2 demonstrations"),
     (["--components", "5"], "short", "the GMM needs at least 5"),
+    ([], "nan", "demonstration 'cube_s_01' contains NaN"),
+    (["--variance", "1.5"], None, "--variance must be in (0, 1]"),
 ])
 def test_fit_bad_input_exit_2(tmp_path, capsys, args, demos, message):
     ds = synthetic_demos({"cube_s": 0.05}, n_per=2)
     if demos == "one":
         ds = ds[:1]
+    elif demos == "nan":
+        ds[1].q[5, 2] = np.nan
     elif demos == "short":
         d = ds[1]
         ds[1] = Demonstration(name=d.name, t=d.t[:3], q=d.q[:3], joints=d.joints, object=d.object)
@@ -152,20 +156,20 @@ def test_evaluate_kernels_cli(fitted, tmp_path, capsys):
 
 
 @pytest.mark.parametrize("args,message", [
-    (["--lam", "0"], "--lam must be positive"),
-    (["--kernels", "linear"], "unknown kernel 'linear'"),
+    (["--select", "given", "--lam", "0"], "--lam must be positive"),
+    (["--select", "given", "--kernels", "linear"], "unknown kernel 'linear'"),
     (["--select", "bayes"], "--select must be 'cv' or 'given'"),
     (["--grid-lam", "-1"], "--grid-lam must be positive"),
+    (["--select", "given", "--objects", "teapot"], "the model has no object 'teapot'"),
 ])
 def test_evaluate_kernels_bad_input(fitted, tmp_path, capsys, args, message):
     demos_h5, model_h5 = fitted
     if not model_h5.exists():
         assert main(["fit", str(demos_h5), "--out", str(model_h5), "--points", "50", "--components", "4"]) == 0
-    code = main(["evaluate-kernels", str(model_h5), "--out", str(tmp_path / "k.h5"), "--select", "given", *args]
-                if "--select" not in args else ["evaluate-kernels", str(model_h5), "--out", str(tmp_path / "k.h5"),
-                                                *args])
+    code = main(["evaluate-kernels", str(model_h5), "--out", str(tmp_path / "k.h5"), *args])
     err = capsys.readouterr().err
-    assert code == 2 and message in err, err
+    assert code == 2 and message in err and err.count("\n") == 1, err
+    assert not (tmp_path / "k.h5").exists()
 
 
 def test_evaluate_kernels_rejects_other_artifacts(fitted, capsys, tmp_path):
@@ -179,3 +183,13 @@ def test_help_gives_defaults(cmd, capsys):
     assert main([cmd, "--help"]) == 0
     text = capsys.readouterr().out
     assert "Default" in text
+
+
+def test_evaluate_kernels_needs_three_objects_for_cv(tmp_path, capsys):
+    demos_h5 = _save(tmp_path / "d.h5", synthetic_demos({"cube_s": 0.05, "cube_l": 0.09}, n_per=2))
+    model_h5 = tmp_path / "m.h5"
+    assert main(["fit", str(demos_h5), "--out", str(model_h5), "--components", "2"]) == 0
+    capsys.readouterr()
+    assert main(["evaluate-kernels", str(model_h5), "--out", str(tmp_path / "k.h5")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "needs at least 3 object classes" in err

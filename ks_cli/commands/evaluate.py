@@ -90,8 +90,23 @@ def evaluate_kernels_cmd(
         g = _floats(val, opt)
         if g is not None:
             grid[key] = g
-    klist = parse_list(kernels) or []
+    from ks_cli.learning.kernels import KERNEL_NAMES
+
+    klist = [k.lower() for k in (parse_list(kernels) or [])]
+    if not klist:
+        raise KsError("--kernels needs at least one kernel name")
+    for k in klist:
+        if k not in KERNEL_NAMES:
+            raise KsError(f"--kernels: unknown kernel '{k}'; expected one of {', '.join(KERNEL_NAMES)}")
     model = load_synergy_model(model_path)
+    need = 3 if select == "cv" else 2
+    if len(model.objects) < need:
+        raise KsError(f"leave-one-object-out with --select {select} needs at least {need} object classes with 2 or "
+                      f"more demonstrations, the model has {len(model.objects)}", model_path)
+    held = parse_list(objects)
+    for o in held or []:
+        if o not in model.objects:
+            raise KsError(f"the model has no object '{o}'; it has {', '.join(model.objects)}", model_path)
     from rich.progress import Progress
 
     try:
@@ -100,7 +115,7 @@ def evaluate_kernels_cmd(
             ev = evaluate_kernels(
                 model, klist, select=select,
                 given={"length_scale": length_scale, "lam": lam, "alpha": alpha} if select == "given" else None,
-                grid=grid or None, n_components=components, via_var=via_var, lam_cov=lam_cov, objects=parse_list(objects), seed=seed,
+                grid=grid or None, n_components=components, via_var=via_var, lam_cov=lam_cov, objects=held, seed=seed,
                 progress=lambda msg: prog.update(task, description=msg))
     except KsError as exc:
         raise KsError(f"{model_path}: {exc}") from None

@@ -13,22 +13,29 @@ from ks_cli.errors import KsError, TaskFailed
 SAMPLE_DIR = Path(__file__).resolve().parents[2] / "sample_data"
 
 
-def _train_from_sample(train_dir: Path, seed: int, quiet: bool) -> tuple[Path, Path]:
+#: Synergies of the model ``--train`` fits per task: the paper's 2, except for the grape, whose
+#: 20 mm pinch is not in the 2-synergy subspace of this hand (docs/tasks.md).
+TRAIN_SYNERGIES = {"egg": None, "ketchup": None, "grape": 4}
+
+
+def _train_from_sample(train_dir: Path, seed: int, quiet: bool, n_synergies: int | None = None) -> tuple[Path, Path]:
     """``--train``: build model.h5 and classifier.h5 from the shipped sample data with the
-    pipeline's own commands (ingest -> fit; simulate-scenes -> train-svm), reusing files already
-    built in ``train_dir``."""
+    pipeline's own commands (ingest -> fit; simulate-scenes or the shipped clouds -> train-svm),
+    reusing files already built in ``train_dir``."""
     from ks_cli.cli import main
 
     train_dir.mkdir(parents=True, exist_ok=True)
-    demos, model = train_dir / "demos.h5", train_dir / "model.h5"
+    demos = train_dir / "demos.h5"
+    model = train_dir / ("model.h5" if n_synergies is None else f"model{n_synergies}.h5")
     scenes, clf = train_dir / "scenes.h5", train_dir / "classifier.h5"
     demo_inputs = [str(p) for p in (SAMPLE_DIR / "demos" / "csv", SAMPLE_DIR / "demos" / "bag") if p.exists()]
     if not demo_inputs:
         raise KsError("no sample demonstrations to train from", SAMPLE_DIR / "demos")
-    clouds = SAMPLE_DIR / "clouds" / "train.h5"
+    clouds = SAMPLE_DIR / "clouds" / "train_dataset.h5"
     steps: list[tuple[Path, list[str]]] = [
         (demos, ["ingest", *demo_inputs, "--out", str(demos), "--force"]),
-        (model, ["fit", str(demos), "--out", str(model), "--force", "--seed", str(seed)]),
+        (model, ["fit", str(demos), "--out", str(model), "--force", "--seed", str(seed)]
+         + ([] if n_synergies is None else ["--n-synergies", str(n_synergies)])),
     ]
     if clouds.exists():
         steps.append((clf, ["train-svm", str(clouds), "--out", str(clf), "--force", "--seed", str(seed)]))
@@ -118,7 +125,7 @@ def run_task(
     check_output(out, force)
     hand = load_hand(hand_config)
     if train:
-        model, classifier = _train_from_sample(train_dir, seed, json_out)
+        model, classifier = _train_from_sample(train_dir, seed, json_out, TRAIN_SYNERGIES.get(task))
     if model is None:
         raise KsError("--model model.h5 is required (or pass --train to build it from the sample data)")
     use_perception = cfg.perception.enabled and not no_perception

@@ -138,27 +138,15 @@ def dls_step(
         J = J * w[:, None]
         err = err * w
     m, n = J.shape
-    if q_rest is None or null_gain <= 0.0:
-        # fast path: one solve; re-solved without the joints that would cross a limit
-        dq = J.T @ np.linalg.solve(J @ J.T + damping ** 2 * np.eye(m), err)
-        if max_step is not None:
-            peak = float(np.max(np.abs(dq))) if n else 0.0
-            if peak > max_step:
-                dq *= max_step / peak
-        q_new = q + dq
-        if np.all((q_new >= lower) & (q_new <= upper)):
-            return q_new
+    q_rest_a = None if (q_rest is None or null_gain <= 0.0) else np.asarray(q_rest, dtype=float)
     active = np.ones(n, dtype=bool)
     dq = np.zeros(n)
-    for _ in range(3):
+    for _ in range(4):
+        # dq = J+ e + (I - J+ J) dq0 with the damped pseudo-inverse J+ = J^T (J J^T + lambda^2 I)^-1,
+        # folded into one solve: dq = dq0 + J+ (e - J dq0)
         Ja = J[:, active]
-        A = Ja @ Ja.T + damping ** 2 * np.eye(m)
-        sol = np.linalg.solve(A, err)
-        dqa = Ja.T @ sol
-        if q_rest is not None and null_gain > 0.0:
-            Jpinv = Ja.T @ np.linalg.solve(A, np.eye(m))
-            N = np.eye(Ja.shape[1]) - Jpinv @ Ja
-            dqa = dqa + N @ (null_gain * (np.asarray(q_rest)[active] - q[active]))
+        dq0 = np.zeros(Ja.shape[1]) if q_rest_a is None else null_gain * (q_rest_a[active] - q[active])
+        dqa = dq0 + Ja.T @ np.linalg.solve(Ja @ Ja.T + damping ** 2 * np.eye(m), err - Ja @ dq0)
         dq = np.zeros(n)
         dq[active] = dqa
         if max_step is not None:
@@ -166,6 +154,7 @@ def dls_step(
             if peak > max_step:
                 dq *= max_step / peak
         q_new = q + dq
+        # joints that would cross a limit are frozen and the step re-solved without them
         blocked = active & (((q_new < lower) & (dq < 0)) | ((q_new > upper) & (dq > 0)))
         if not np.any(blocked):
             break

@@ -264,10 +264,10 @@ def manipulation_via_points(mapping: GraspMapping, kind: str, delta: np.ndarray)
     the held object); ``"pour"`` (ketchup): ``delta`` projected on the squeeze direction (index
     and middle press against the thumb); ``"none"``: e_g.
     """
-    d = np.asarray(delta, dtype=float)
     de = mapping.squeeze_direction
-    if d.size != de.size:
-        raise KsError(f"manipulation synergy_delta has {d.size} values for a {de.size}-synergy model")
+    d = np.zeros(de.size)
+    given = np.asarray(delta, dtype=float).ravel()[: de.size]
+    d[: given.size] = given   # the paper's delta is for the first synergies; the rest are left alone
     if kind == "align":
         return mapping.e_grasp + (d - np.dot(d, de) * de)
     if kind == "pour":

@@ -18,7 +18,13 @@ Features
 * ``curvature_mean``, ``curvature_std``, ``curvature_p90``: surface variation l3/(l1+l2+l3) of
   each point's 12 nearest neighbours.
 * ``fpfh_00..32``: mean Fast Point Feature Histogram (Open3D) of the cluster thinned to an 8 mm
-  grid, normals oriented toward the viewpoint.
+  grid, normals oriented toward the viewpoint; a cluster that keeps more than ``fpfh_max_points``
+  points on that grid is thinned on a coarser grid until it does not.
+
+Cost (v3): the spacing and curvature statistics are taken at ``stats_max_points`` evenly spread
+points of the cluster (their neighbours come from every point), and the FPFH runs on at most
+``fpfh_max_points`` points, so a cluster costs about 1-2 ms whatever its size (v2: FPFH on every
+8 mm cell, ~20 ms for an egg tray seen at 0.6 m).
 """
 
 from __future__ import annotations
@@ -26,7 +32,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-FEATURE_SET = "ks-cluster-features-v2"
+FEATURE_SET = "ks-cluster-features-v3"
 N_FPFH = 33
 FEATURE_NAMES: tuple[str, ...] = (
     "obb_extent_0", "obb_extent_1", "obb_extent_2",
@@ -95,34 +101,50 @@ def _eig_features(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarra
     return np.clip(w, 0.0, None), v, np.sort(extents)[::-1]
 
 
-def surface_variation(points: np.ndarray, k: int = 12, tree: cKDTree | None = None) -> np.ndarray:
-    """(N,) l3 / (l1 + l2 + l3) of the covariance of each point's ``k`` nearest neighbours."""
+def surface_variation(points: np.ndarray, k: int = 12, tree: cKDTree | None = None,
+                      neighbours: np.ndarray | None = None) -> np.ndarray:
+    """(N,) l3 / (l1 + l2 + l3) of the covariance of each point's ``k`` nearest neighbours.
+
+    ``neighbours`` : (Q, >= k) indices into ``points`` of the k nearest neighbours of Q query
+    points, when already queried; the result is then (Q,).
+    """
     n = len(points)
     k = int(min(k, n))
     if k < 3:
         return np.zeros(n)
-    tree = cKDTree(points) if tree is None else tree
-    _, idx = tree.query(points, k=k)
-    nb = points[idx]  # (N, k, 3)
-    nb = nb - nb.mean(axis=1, keepdims=True)
-    cov = np.einsum("nki,nkj->nij", nb, nb) / k
+    if neighbours is None:
+        tree = cKDTree(points) if tree is None else tree
+        _, neighbours = tree.query(points, k=k)
+    nb = points[neighbours[:, :k]]  # (N, k, 3)
+    nb -= nb.sum(axis=1, keepdims=True) / k
+    cov = np.matmul(nb.transpose(0, 2, 1), nb) / k  # batched 3 x 3 scatter matrices
     w = np.linalg.eigvalsh(cov)
     return w[:, 0] / np.maximum(w.sum(axis=1), 1e-18)
 
 
 def mean_fpfh(points: np.ndarray, viewpoint: np.ndarray, normal_radius: float, fpfh_radius: float,
-              fpfh_voxel: float = 0.008) -> np.ndarray:
+              fpfh_voxel: float = 0.008, max_points: int = 0) -> np.ndarray:
     """Mean FPFH histogram (33,) of a cluster (Open3D), normals oriented toward ``viewpoint``.
 
     Computed on the cluster thinned to one point per ``fpfh_voxel`` cell (m; 0 = all points): the
-    histogram then does not depend on how densely the sensor sampled the object, and it costs
-    a few milliseconds per cluster instead of tens.
+    histogram then does not depend on how densely the sensor sampled the object. When more than
+    ``max_points`` cells remain (0 = no limit), the grid is coarsened (by the square root of the
+    excess, as a surface's cell count falls with the square of the cell) until at most
+    ``max_points`` do: Open3D's FPFH costs ~20 us per point and neighbour pair, so an
+    egg tray on the 8 mm grid (1000 points, 75 neighbours each) would cost 20 ms alone.
     """
     from ks_cli._o3d import o3d
     from ks_cli.perception.segmentation import voxel_down_sample
 
     if fpfh_voxel > 0:
-        points = voxel_down_sample(points, fpfh_voxel)
+        thin = voxel_down_sample(points, fpfh_voxel)
+        voxel = fpfh_voxel
+        for _ in range(8):
+            if max_points <= 0 or len(thin) <= max_points:
+                break
+            voxel *= 1.02 * np.sqrt(len(thin) / max_points)
+            thin = voxel_down_sample(points, voxel)
+        points = thin
     if len(points) < 5:
         return np.zeros(N_FPFH)
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(points, dtype=np.float64)))
@@ -134,7 +156,8 @@ def mean_fpfh(points: np.ndarray, viewpoint: np.ndarray, normal_radius: float, f
 
 
 def cluster_features(points: np.ndarray, table: np.ndarray, viewpoint: np.ndarray, *,
-                     normal_radius: float = 0.02, fpfh_radius: float = 0.03, fpfh_voxel: float = 0.008) -> np.ndarray:
+                     normal_radius: float = 0.02, fpfh_radius: float = 0.03, fpfh_voxel: float = 0.008,
+                     fpfh_max_points: int = 256, stats_max_points: int = 512) -> np.ndarray:
     """The feature vector (len(FEATURE_NAMES),) of one cluster.
 
     Parameters
@@ -144,6 +167,9 @@ def cluster_features(points: np.ndarray, table: np.ndarray, viewpoint: np.ndarra
     viewpoint : (3,) the sensor position (m) in the same frame.
     normal_radius, fpfh_radius : m, Open3D search radii for normals and FPFH.
     fpfh_voxel : m, grid the cluster is thinned to for the FPFH.
+    fpfh_max_points : at most this many points go into the FPFH (coarser grid; `mean_fpfh`).
+    stats_max_points : the spacing and curvature statistics are taken at this many evenly
+        spread points (all when the cluster is smaller; 0 = all).
     """
     pts = np.asarray(points, dtype=np.float64)
     n_up, d = np.asarray(table[:3], dtype=float), float(table[3])
@@ -153,13 +179,17 @@ def cluster_features(points: np.ndarray, table: np.ndarray, viewpoint: np.ndarra
     uv = pts @ table_basis(n_up)
     _, sides, _ = min_area_rectangle(uv)
     tree = cKDTree(pts)
-    if len(pts) >= 2:
-        dist, _ = tree.query(pts, k=2)
+    k = int(min(12, len(pts)))
+    queries = pts
+    if 0 < stats_max_points < len(pts):  # evenly spread over the cluster's (voxel-ordered) points
+        queries = pts[np.linspace(0, len(pts) - 1, int(stats_max_points)).round().astype(np.int64)]
+    if len(pts) >= 2:  # one k-nearest query: the spacing (2nd neighbour = nearest other point) and the curvature
+        dist, nbrs = tree.query(queries, k=k)
         spacing = float(np.median(dist[:, 1]))
+        curv = surface_variation(pts, 12, tree, nbrs)
     else:
-        spacing = 0.0
+        spacing, curv = 0.0, np.zeros(len(pts))
     area = len(pts) * spacing ** 2
-    curv = surface_variation(pts, 12, tree)
     feats = [
         *obb,
         sides[0], sides[1],
@@ -167,6 +197,6 @@ def cluster_features(points: np.ndarray, table: np.ndarray, viewpoint: np.ndarra
         (w[0] - w[1]) / l1, (w[1] - w[2]) / l1, w[2] / l1,
         float(np.log(max(area, 1e-8))), float(area / max(sides[0] * sides[1], 1e-8)),
         float(curv.mean()), float(curv.std()), float(np.percentile(curv, 90)),
-        *mean_fpfh(pts, viewpoint, normal_radius, fpfh_radius, fpfh_voxel),
+        *mean_fpfh(pts, viewpoint, normal_radius, fpfh_radius, fpfh_voxel, fpfh_max_points),
     ]
     return np.asarray(feats, dtype=np.float64)

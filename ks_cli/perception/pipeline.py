@@ -44,8 +44,12 @@ class PerceptionParams:
     crop_box : (xmin, ymin, zmin, xmax, ymax, zmax) m in the cloud's own frame, or None [--crop-box].
     plane_threshold : m, RANSAC inlier distance; also the height above the table below which
         points are removed [--plane-threshold].
-    plane_iterations : RANSAC iterations per plane [--plane-iterations].
+    plane_iterations : RANSAC iterations per plane, at most [--plane-iterations].
     ransac_sample : RANSAC scores hypotheses on this many random points (0 = all) [--ransac-sample].
+    ransac_probability : RANSAC stops before ``plane_iterations`` once it has drawn an all-inlier
+        sample of the best plane so far with this probability (adaptive bound
+        log(1 - p) / log(1 - w^3), w = that plane's inlier fraction); 1 = always run every
+        iteration (library only; deterministic for a seed either way).
     max_planes : peel off up to this many planes, largest first [--max-planes].
     plane_stop_fraction : stop peeling when fewer than this fraction of the points remain [--plane-stop-fraction].
     plane_min_extent : m, a further plane must span at least this along both in-plane axes (else
@@ -60,6 +64,9 @@ class PerceptionParams:
         [--min-cluster-size, --max-cluster-size].
     min_confidence : below this class probability a cluster is ``unknown`` [--min-confidence].
     normal_radius, fpfh_radius : m, feature search radii; fpfh_voxel : m, FPFH thinning grid.
+    fpfh_max_points : a cluster is thinned on a coarser grid until at most this many points go
+        into its FPFH; stats_max_points : spacing and curvature statistics are taken at this
+        many evenly spread points of a cluster (library only; `features.cluster_features`).
     seed : seeds Open3D's RANSAC [--seed].
     """
 
@@ -68,6 +75,7 @@ class PerceptionParams:
     plane_threshold: float = 0.007
     plane_iterations: int = 200
     ransac_sample: int = 2_000
+    ransac_probability: float = 0.9999
     max_planes: int = 3
     plane_stop_fraction: float = 0.2
     plane_min_extent: float = 0.25
@@ -83,6 +91,8 @@ class PerceptionParams:
     normal_radius: float = 0.02
     fpfh_radius: float = 0.03
     fpfh_voxel: float = 0.008
+    fpfh_max_points: int = 256
+    stats_max_points: int = 512
     seed: int = 0
 
     def to_dict(self) -> dict[str, Any]:
@@ -240,15 +250,17 @@ def perceive(
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise KsError(f"expected points of shape (N, 3), got {pts.shape}")
     n_input = len(pts)
-    finite = np.isfinite(pts.sum(axis=1))  # NaN and inf propagate through the sum
-    n_invalid = int(n_input - finite.sum())
-    if not finite.all():
+    finite = np.isfinite(pts[:, 0] + pts[:, 1] + pts[:, 2])  # NaN and inf propagate through the sum
+    n_invalid = int(n_input - np.count_nonzero(finite))
+    if n_invalid:
         pts = pts[finite]
     if len(pts) == 0:
         raise KsError("the cloud is empty" if n_input == 0 else f"all {n_input} points are NaN/inf")
-    keep = crop(pts, params.crop_box)
-    n_cropped = int(len(pts) - keep.sum())
-    pts = pts[keep]
+    n_cropped = 0
+    if params.crop_box is not None:
+        keep = crop(pts, params.crop_box)
+        n_cropped = int(len(pts) - np.count_nonzero(keep))
+        pts = pts[keep]
     if extrinsic is not None:
         T = check_rigid(extrinsic)
         pts = pts @ T[:3, :3].T + T[:3, 3]
@@ -269,7 +281,7 @@ def perceive(
                          params.plane_stop_fraction, params.seed, min_extent=params.plane_min_extent,
                          min_fraction=params.plane_min_fraction, max_sample=params.ransac_sample,
                          connect_radius=params.cluster_tolerance,
-                         viewpoint=vp, up=up)
+                         viewpoint=vp, up=up, probability=params.ransac_probability)
     if not planes:
         raise KsError("no plane found in the cloud (too few points?)")
     up_rule = "given"
@@ -299,7 +311,9 @@ def perceive(
     t = time.perf_counter()
     members = [cloud[cluster_labels == k] for k in range(n_clusters)]
     feats = [cluster_features(m, table.coefficients, vp, normal_radius=params.normal_radius,
-                              fpfh_radius=params.fpfh_radius, fpfh_voxel=params.fpfh_voxel) for m in members] if want_features else []
+                              fpfh_radius=params.fpfh_radius, fpfh_voxel=params.fpfh_voxel,
+                              fpfh_max_points=params.fpfh_max_points, stats_max_points=params.stats_max_points)
+             for m in members] if want_features else []
     timings["features"] = time.perf_counter() - t
 
     t = time.perf_counter()

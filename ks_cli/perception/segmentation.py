@@ -4,6 +4,12 @@ removal of the planes and of everything not standing on the table (paper Section
 All functions are pure: numpy arrays in, numpy arrays out. RANSAC is Open3D's ``segment_plane``,
 seeded through ``open3d.utility.random.seed`` so that a cloud and a seed always give the same
 planes.
+
+Speed (one 640 x 480 frame is 307,200 points; see docs/perception.md, benchmark): every pass over
+the cloud is a vectorised numpy operation; reductions over ``(N, 3)`` arrays go through BLAS or
+per column (numpy's ``axis=0`` reductions of ``(N, 3)`` arrays are ~20x slower); RANSAC scores its
+hypotheses on a seeded sample and stops early once the adaptive bound is met; the inliers are then
+selected on the whole cloud in one pass per plane.
 """
 
 from __future__ import annotations
@@ -49,35 +55,77 @@ def crop(points: np.ndarray, box: tuple[float, float, float, float, float, float
     """Boolean mask (N,) of points inside ``box = (xmin, ymin, zmin, xmax, ymax, zmax)`` (m); all if None."""
     if box is None:
         return np.ones(len(points), dtype=bool)
-    lo, hi = np.asarray(box[:3]), np.asarray(box[3:])
-    return np.all((points >= lo) & (points <= hi), axis=1)
+    keep = np.ones(len(points), dtype=bool)
+    for k in range(3):  # per column: much faster than np.all(..., axis=1) on (N, 3)
+        c = points[:, k]
+        keep &= (c >= box[k]) & (c <= box[k + 3])
+    return keep
 
 
 def voxel_down_sample(points: np.ndarray, voxel: float) -> np.ndarray:
     """Centroid of the points in each occupied cubic cell of side ``voxel`` (m); (M, 3).
 
     The grid is anchored at the origin of the frame (so that translating a cloud by whole cells
-    gives the same cells). ``voxel <= 0`` returns the points unchanged.
+    gives the same cells). ``voxel <= 0`` returns the points unchanged. Cells come out in the
+    order of their (x, y, z) cell index, and each centroid sums its points in input order.
+
+    O(N log N) with one radix-friendly sort: the cell key and the point index are packed into one
+    int64 and sorted (``np.sort``, much faster than ``np.unique``'s argsort), the sums are
+    ``np.bincount`` per coordinate.
     """
     points = np.asarray(points, dtype=np.float64)
-    if voxel <= 0 or len(points) == 0:
+    n = len(points)
+    if voxel <= 0 or n == 0:
         return points
-    cells = np.floor(points * (1.0 / voxel)).astype(np.int64)
-    cells -= cells.min(axis=0)
-    dims = cells.max(axis=0) + 1
-    key = (cells[:, 0] * dims[1] + cells[:, 1]) * dims[2] + cells[:, 2]
-    if int(np.prod(dims)) < 2**31:
-        key = key.astype(np.int32)  # sorts faster
-    _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
-    out = np.zeros((counts.size, 3))
+    inv = 1.0 / voxel
+    cols = [np.floor(points[:, k] * inv) for k in range(3)]
+    lo = [float(c.min()) for c in cols]
+    dims = [int(float(c.max()) - low) + 1 for c, low in zip(cols, lo)]
+    n_bits = max(1, (n - 1).bit_length())
+    total = dims[0] * dims[1] * dims[2]
+    if total < 2**53:
+        key_f = cols[0] - lo[0]
+        key_f *= dims[1]
+        key_f += cols[1]
+        key_f -= lo[1]
+        key_f *= dims[2]
+        key_f += cols[2]
+        key_f -= lo[2]
+        key = key_f.astype(np.int64)  # exact: integer-valued floats below 2**53
+        if total.bit_length() + n_bits <= 63:
+            key <<= n_bits
+            key |= np.arange(n, dtype=np.int64)
+            key.sort()
+            order = key & ((1 << n_bits) - 1)
+            key >>= n_bits
+        else:
+            order = np.argsort(key, kind="stable")
+            key = key[order]
+        first = np.empty(n, dtype=bool)
+        first[0] = True
+        np.not_equal(key[1:], key[:-1], out=first[1:])
+    else:  # a huge extent at a fine grid: sort the cell rows lexicographically
+        order = np.lexsort((cols[2], cols[1], cols[0]))
+        first = np.zeros(n, dtype=bool)
+        first[0] = True
+        for c in cols:
+            cs = c[order]
+            first[1:] |= cs[1:] != cs[:-1]
+    cell_of_sorted = np.cumsum(first) - 1
+    m = int(cell_of_sorted[-1]) + 1
+    inverse = np.empty(n, dtype=np.int64)
+    inverse[order] = cell_of_sorted
+    counts = np.bincount(inverse, minlength=m)
+    out = np.empty((m, 3))
     for k in range(3):
-        out[:, k] = np.bincount(inverse, weights=points[:, k], minlength=counts.size)
-    return out / counts[:, None]
+        out[:, k] = np.bincount(inverse, weights=points[:, k], minlength=m)
+    out /= counts[:, None]
+    return out
 
 
 def fit_plane_lsq(points: np.ndarray) -> np.ndarray:
     """Least-squares (total least squares, SVD) plane (4,) through points (M, 3), unit normal."""
-    c = points.mean(axis=0)
+    c = np.ones(len(points)) @ points / len(points)  # BLAS; points.mean(axis=0) is ~20x slower
     d = points - c
     _, vecs = np.linalg.eigh(d.T @ d)  # smallest eigenvector of the scatter matrix = the normal
     n = vecs[:, 0]
@@ -106,31 +154,100 @@ def _inplane_extent(points: np.ndarray, normal: np.ndarray) -> np.ndarray:
     return hi - lo
 
 
+def adaptive_iterations(inlier_fraction: float, probability: float, sample_size: int = 3) -> int:
+    """RANSAC iterations needed to draw one all-inlier sample with ``probability`` when a plane
+    holds ``inlier_fraction`` of the points: log(1 - p) / log(1 - w^3) (Fischler & Bolles)."""
+    w = float(inlier_fraction) ** sample_size
+    if probability >= 1.0 or w <= 0.0:
+        return 2**31 - 1
+    if w >= 1.0:
+        return 1
+    return int(np.ceil(np.log(1.0 - probability) / np.log(1.0 - w)))
+
+
+def _segment_plane(sample: np.ndarray, threshold: float, iterations: int, seed: int,
+                   probability: float) -> tuple[np.ndarray, np.ndarray]:
+    """Open3D ``segment_plane`` on ``sample``, seeded; with ``probability < 1`` in rounds that stop
+    once the adaptive bound of the best plane so far is met (deterministic: the rounds continue
+    one seeded random stream and only depend on the data and the seed)."""
+    from ks_cli._o3d import o3d
+
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(sample))
+    o3d.utility.random.seed(int(seed))
+    iterations = max(1, int(iterations))
+    done = min(iterations, 16) if probability < 1.0 else iterations
+    best_model, best_inl = pcd.segment_plane(distance_threshold=float(threshold), ransac_n=3,
+                                             num_iterations=done, probability=1.0)
+    while done < iterations:
+        need = adaptive_iterations(len(best_inl) / len(sample), probability)
+        if need <= done:
+            break
+        more = min(iterations, max(need, 2 * done)) - done
+        model, inl = pcd.segment_plane(distance_threshold=float(threshold), ransac_n=3,
+                                       num_iterations=more, probability=1.0)
+        done += more
+        if len(inl) > len(best_inl):
+            best_model, best_inl = model, inl
+    return np.asarray(best_model, dtype=float), np.asarray(best_inl, dtype=np.int64)
+
+
 def ransac_plane(points: np.ndarray, threshold: float, iterations: int, seed: int,
-                 max_sample: int = 2_000) -> tuple[np.ndarray, np.ndarray]:
+                 max_sample: int = 2_000, probability: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """Open3D RANSAC plane on points (N, 3): (coefficients (4,), inlier indices), seeded.
 
     Hypotheses are scored on a random subset of ``max_sample`` points when the cloud is larger
     (drawn with ``numpy.random.default_rng(seed)``; 0 = all points); the inliers are then
     selected on the whole cloud. With 10,000 points a plane holding 5 % of the cloud is scored
     on about 500 of its points, plenty to rank hypotheses, and the RANSAC time no longer grows
-    with the resolution.
+    with the resolution. ``probability < 1`` stops before ``iterations`` once an all-inlier
+    sample of the best plane has been drawn with that probability (`adaptive_iterations`);
+    1 runs every iteration.
     """
-    from ks_cli._o3d import o3d
-
     pts = np.ascontiguousarray(points, dtype=np.float64)
     sample = pts
     if 0 < max_sample < len(pts):
         rng = np.random.default_rng(int(seed))
         sample = pts[np.sort(rng.integers(0, len(pts), size=max_sample))]  # with replacement: O(max_sample)
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(sample))
-    o3d.utility.random.seed(int(seed))
-    model, inliers = pcd.segment_plane(distance_threshold=float(threshold), ransac_n=3,
-                                       num_iterations=int(iterations), probability=1.0)
-    model = np.asarray(model, dtype=float)
+    model, inliers = _segment_plane(sample, threshold, iterations, seed, probability)
     if sample is not pts:
         inliers = np.flatnonzero(np.abs(pts @ model[:3] + model[3]) <= threshold)
-    return model, np.asarray(inliers, dtype=np.int64)
+    return model, inliers
+
+
+def _grid_components(uv: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray]:
+    """Connected pieces of 2-D points (M, 2) on a square grid of side ``cell`` (m): two occupied
+    cells are linked when they touch (8-neighbourhood, i.e. points up to about 1.5-2.8 cells
+    apart). Sort-based (memory O(M) whatever the extent). Returns the piece of each point (M,)
+    and the number of occupied cells of each piece."""
+    from scipy import sparse
+    from scipy.sparse.csgraph import connected_components
+
+    ij = np.floor(uv / cell).astype(np.int64)
+    i, j = ij[:, 0] - ij[:, 0].min(), ij[:, 1] - ij[:, 1].min()
+    width = int(j.max()) + 3  # a free column on each side: the neighbour offsets never wrap
+    cells, inverse = np.unique(i * width + (j + 1), return_inverse=True)
+    rows, cols = [], []
+    for off in (1, width - 1, width, width + 1):  # right, and the three cells of the next row
+        pos = np.searchsorted(cells, cells + off)
+        hit = np.flatnonzero(cells[np.minimum(pos, cells.size - 1)] == cells + off)
+        rows.append(hit)
+        cols.append(pos[hit])
+    r, c = np.concatenate(rows), np.concatenate(cols)
+    g = sparse.coo_matrix((np.ones(r.size, dtype=np.int8), (r, c)), shape=(cells.size, cells.size))
+    comp = connected_components(g.tocsr(), directed=False)[1]
+    return comp[inverse.ravel()], np.bincount(comp)
+
+
+def _largest_piece_extent(points: np.ndarray, normal: np.ndarray, link: float) -> np.ndarray:
+    """`_inplane_extent` (2,) of the largest connected piece of a plane's inliers (M, 3): pieces
+    are `_grid_components` in the plane's coordinates on cells of side ``link / sqrt(2)``, so
+    that points closer than about ``link`` are always linked and points more than 2 ``link``
+    apart never are (with ``link`` = the clustering tolerance, as PCL's cluster extraction)."""
+    a = np.cross(normal, [1.0, 0.0, 0.0] if abs(normal[0]) < 0.9 else [0.0, 1.0, 0.0])
+    a /= np.linalg.norm(a)
+    uv = points @ np.stack([a, np.cross(normal, a)], axis=1)
+    piece, n_cells = _grid_components(uv, max(link / np.sqrt(2.0), 1e-6))
+    return _inplane_extent(points[piece == int(np.argmax(n_cells))], normal)
 
 
 def peel_planes(
@@ -147,6 +264,7 @@ def peel_planes(
     connect_radius: float = 0.012,
     viewpoint: np.ndarray | None = None,
     up: np.ndarray | None = None,
+    probability: float = 1.0,
 ) -> list[Plane]:
     """Find up to ``max_planes`` planes, largest first, removing each one's inliers before the next.
 
@@ -162,17 +280,20 @@ def peel_planes(
     ----------
     points : (N, 3) cloud (m).
     threshold : m, RANSAC inlier distance.
-    iterations : RANSAC iterations per plane.
+    iterations : RANSAC iterations per plane (at most, with ``probability < 1``).
     max_sample : points on which RANSAC scores its hypotheses (`ransac_plane`).
     seed : plane i is searched with Open3D's generator seeded ``seed + i``.
+    probability : adaptive RANSAC stop (`ransac_plane`); 1 = always ``iterations``.
 
     Returns
     -------
     planes : list of `Plane` (inlier indices into ``points``). The first plane is always kept if it
     has at least 3 inliers; the caller decides whether it is good enough.
     """
+    points = np.asarray(points, dtype=np.float64)
     n_total = len(points)
     vp = np.zeros(3) if viewpoint is None else np.asarray(viewpoint, dtype=float)
+    free = np.ones(n_total, dtype=bool)  # not yet taken by a plane
     remaining = np.arange(n_total)
     planes: list[Plane] = []
     for i in range(max(1, int(max_planes))):
@@ -180,30 +301,38 @@ def peel_planes(
             break
         if remaining.size < 3:
             break
-        sub = points[remaining]
-        model, inl = ransac_plane(sub, threshold, iterations, seed + i, max_sample)
+        # RANSAC on a seeded sample of the remaining points (the same sample as `ransac_plane`
+        # on points[remaining]); inliers are then selected on the whole cloud in one pass
+        if 0 < max_sample < remaining.size:
+            rng = np.random.default_rng(int(seed + i))
+            sample = points[remaining[np.sort(rng.integers(0, remaining.size, size=max_sample))]]
+            model, _ = _segment_plane(sample, threshold, iterations, seed + i, probability)
+        else:
+            model, inl_sub = _segment_plane(np.ascontiguousarray(points[remaining]), threshold, iterations,
+                                            seed + i, probability)
+        if 0 < max_sample < remaining.size:
+            inl = np.flatnonzero(free & (np.abs(points @ model[:3] + model[3]) <= threshold))
+        else:
+            inl = remaining[inl_sub]
         if inl.size < 3:
             break
-        refit = fit_plane_lsq(sub[inl])
-        inl = np.flatnonzero(np.abs(sub @ refit[:3] + refit[3]) <= threshold)
+        refit = fit_plane_lsq(points[inl])
+        inl = np.flatnonzero(free & (np.abs(points @ refit[:3] + refit[3]) <= threshold))
         if inl.size >= 3:
-            refit = fit_plane_lsq(sub[inl])
+            refit = fit_plane_lsq(points[inl])
         refit = _orient(refit, up, False) if up is not None else _orient(refit, vp, True)
         model = _orient(model, refit[:3], False)
-        extent = _inplane_extent(sub[inl], refit[:3])
+        pts_in = points[inl]
+        extent = _inplane_extent(pts_in, refit[:3])
         if i > 0:
             # a further plane must be one contiguous surface (a wall, the floor), not a slice through
             # several objects that happen to be coplanar within the threshold
-            from ks_cli.perception.clustering import euclidean_clusters
-
-            # on a grid of the link length (links up to 1.5 cells): bounded cost on a large floor or wall
-            pts_in = voxel_down_sample(sub[inl], connect_radius)
-            comp = euclidean_clusters(pts_in, 1.5 * connect_radius, 1)
-            largest = _inplane_extent(pts_in[comp == 0], refit[:3])
-            if min(largest) < min_extent or inl.size < min_fraction * n_total:
+            if inl.size < min_fraction * n_total or \
+                    min(_largest_piece_extent(pts_in, refit[:3], connect_radius)) < min_extent:
                 break
-        planes.append(Plane(refit, remaining[inl], model, extent))
-        remaining = np.delete(remaining, inl)
+        planes.append(Plane(refit, inl, model, extent))
+        free[inl] = False
+        remaining = np.flatnonzero(free)
     return planes
 
 
@@ -263,6 +392,29 @@ def choose_table(planes: list[Plane], points: np.ndarray, up: np.ndarray, max_ti
     return idx, p
 
 
+def _hull_candidates(uv: np.ndarray, n_dirs: int = 16) -> np.ndarray:
+    """The 2-D points (M, 2) that can be vertices of their convex hull (Akl-Toussaint): points
+    strictly inside the polygon of the extreme points in ``n_dirs`` directions are dropped, so
+    that Qhull sees a few hundred points instead of the table's tens of thousands (same hull)."""
+    if len(uv) < 4 * n_dirs:
+        return uv
+    ang = np.arange(n_dirs) * (2.0 * np.pi / n_dirs)
+    uv_t = np.ascontiguousarray(uv.T)  # (2, M): row-wise reductions below are the fast ones
+    ext = np.argmax(np.stack([np.cos(ang), np.sin(ang)], axis=1) @ uv_t, axis=1)  # counter-clockwise extremes
+    ext = ext[np.r_[True, ext[1:] != ext[:-1]]]
+    if ext.size > 1 and ext[0] == ext[-1]:
+        ext = ext[:-1]
+    if ext.size < 3:
+        return uv
+    poly = uv[ext]
+    edge = np.roll(poly, -1, axis=0) - poly
+    normal = np.stack([-edge[:, 1], edge[:, 0]], axis=1)  # inward normals of a counter-clockwise polygon
+    offset = np.einsum("ij,ij->i", normal, poly)
+    margin = 1e-9 * (float(np.abs(poly).max()) + 1.0) * np.abs(normal).sum(axis=1)
+    inside = np.all(normal @ uv_t > (offset + margin)[:, None], axis=0)  # strictly inside every edge
+    return uv[~inside]
+
+
 def above_table_mask(points: np.ndarray, table: Plane, planes: list[Plane], *, threshold: float,
                      max_height: float, table_points: np.ndarray | None = None) -> np.ndarray:
     """(N,) mask of the points that stand on the table.
@@ -286,7 +438,7 @@ def above_table_mask(points: np.ndarray, table: Plane, planes: list[Plane], *, t
         b = np.cross(n, a)
         basis = np.stack([a, b], axis=1)
         try:
-            hull = ConvexHull(table_points @ basis)
+            hull = ConvexHull(_hull_candidates(table_points @ basis))
         except QhullError:
             return keep
         idx = np.flatnonzero(keep)

@@ -452,7 +452,9 @@ class Episode:
             self.theta_cmd = hand0.copy()
             self.s = 0.0
             self._run_for(cfg.sim.settle_time, hold=True)
+            t_p = time.perf_counter()
             perception = self._perceive()
+            self.metrics["perception_time"] = time.perf_counter() - t_p
             self._plan(perception)
             success, reason = self._execute()
         except _Fail as exc:
@@ -470,6 +472,7 @@ class Episode:
         self.metrics["sim_time"] = float(d.time)
         self.metrics["wall_time"] = wall
         self.metrics["real_time_factor"] = float(d.time) / max(wall, 1e-9)
+        self.metrics["control_steps"] = int(self._step_count)
         if self.opt.video_dir:
             self.metrics["video_frames"] = self.video_frames
             if self.video_note:
@@ -543,8 +546,10 @@ class Episode:
             g = obj + np.array([0.0, 0.0, raise_])
             self.p_grasp = g - R @ mp.center_palm
             self.n_w = n_w
-            # approach along the palm normal: from above (top grasp) or from the side (side grasp)
-            self.p_pre = self.p_grasp - R @ np.array([0.0, 0.0, 1.0]) * cfg.motion.approach_height
+            # approach from above: along the palm normal for a top grasp; for a side grasp the
+            # open hand slides down around the standing object (a vertical prism) rather than
+            # sweeping sideways into it
+            self.p_pre = self.p_grasp + np.array([0.0, 0.0, 1.0]) * cfg.motion.approach_height
             try:
                 self.q_pre = self._ik_to(self.p_pre, R, self.q_home)
                 self.q_grasp = self._ik_to(self.p_grasp, R, self.q_pre)
@@ -571,6 +576,8 @@ class Episode:
             self.rim_z = T.tray_rim_height(per_t, self.target_spec)
         self.target_est = per_t
         self.target_yaw_est = float(per["target_yaw"])
+        self.long_axis_est = np.asarray(per.get("long_axis") if per.get("long_axis") is not None
+                                        else _yaw_axis(self.layout.object_yaw), dtype=float)
 
     def _pour_reachable(self, per: dict[str, Any]) -> None:
         """The inverted bottle above the plate must be reachable with this grasp frame."""
@@ -665,7 +672,7 @@ class Episode:
         if style == "side":
             p_ret = p_place - self.n_w * mo.approach_height + np.array([0.0, 0.0, 0.03])
         self._move("retreat", p_place, R_m, p_ret, R_m, speed=mo.speed)
-        self._run_phase_hold("done", 0.5 if cfg.task != "ketchup" else 0.2, hold_hand=True)
+        self._run_phase_hold("done", 0.5 if cfg.task != "ketchup" else 0.2)
         return self._evaluate()
 
     def _reperceive_held(self, expected: np.ndarray) -> np.ndarray | None:
@@ -694,8 +701,8 @@ class Episode:
     def _egg_yaw_goal(self) -> float:
         """Yaw (rad) that turns the egg's long axis onto the nearest chamber diagonal, plus the
         config's extra clockwise alignment."""
-        long_axis = getattr(self, "_long_axis_at_grasp", None)
-        la_yaw = self.layout.object_yaw if long_axis is None else float(np.arctan2(long_axis[1], long_axis[0]))
+        la = self.long_axis_est   # the perceived long axis (the controller does not see the true pose)
+        la_yaw = float(np.arctan2(la[1], la[0]))
         diag = self.target_yaw_est + np.deg2rad(45.0) + np.arange(4) * np.pi / 2
         dif = (diag - la_yaw + np.pi) % (2 * np.pi) - np.pi
         return float(dif[int(np.argmin(np.abs(dif)))])
@@ -769,7 +776,7 @@ class Episode:
             mujoco.mj_step(self.model, self.data)
         self._check_state()
 
-    def _run_phase_hold(self, phase: str, duration: float, hold_hand: bool = False) -> None:
+    def _run_phase_hold(self, phase: str, duration: float) -> None:
         p, R, _ = self._palm_fk(self.q_cmd)
         t_end = self.data.time + duration
         held = phase not in ("done", "retreat", "release")
@@ -806,14 +813,10 @@ class Episode:
             self._control_step("grasp", p, R, tau=ref.tau_grasp)
         self._mode = "hold"
         self.obj_in_palm_est = self.obj_in_palm_est_planned
-        # the object's pose relative to the palm at the grasp (for drop detection)
-        from ks_cli.control.ik import quat_to_mat as _q2m
-
+        # the object's pose relative to the palm at the grasp (ground truth, for drop detection)
         pos = self.data.xpos[self.obj_body]
         Rp = self.data.site_xmat[self.h.palm_site].reshape(3, 3)
         self.obj_in_palm = Rp.T @ (pos - self.data.site_xpos[self.h.palm_site])
-        Ro = _q2m(self.data.xquat[self.obj_body])
-        self._long_axis_at_grasp = Ro[:, int(np.argmax(self.spec.half_extents))]
 
     def _release(self) -> None:
         t0 = self.data.time
@@ -837,11 +840,15 @@ class Episode:
         self.phase = phase
         # arm: one DLS step on the commanded posture
         pc, Rc, J = self._palm_fk(self.q_cmd)
-        err_full = pose_error(pc, Rc, p_t, R_t)
-        if np.linalg.norm(err_full[:3]) > 0.03 or np.linalg.norm(err_full[3:]) > 0.3:
+        err = pose_error(pc, Rc, p_t, R_t)
+        ep_n, er_n = float(np.linalg.norm(err[:3])), float(np.linalg.norm(err[3:]))
+        if ep_n > 0.03 or er_n > 0.3:
             raise _Fail(f"arm cannot follow the '{phase}' motion (tracking error "
-                        f"{np.linalg.norm(err_full[:3]) * 1000:.0f} mm, {np.degrees(np.linalg.norm(err_full[3:])):.0f} deg)")
-        err = pose_error(pc, Rc, p_t, R_t, max_pos=0.02, max_rot=0.1)
+                        f"{ep_n * 1000:.0f} mm, {np.degrees(er_n):.0f} deg)")
+        if ep_n > 0.02:
+            err[:3] *= 0.02 / ep_n
+        if er_n > 0.1:
+            err[3:] *= 0.1 / er_n
         # the null-space pull toward the home posture keeps the joints away from their limits
         self.q_cmd = dls_step(J, err, self.q_cmd, self.q_lower, self.q_upper, damping=0.02, max_step=0.05,
                               q_rest=self.q_home, null_gain=0.004)
@@ -886,8 +893,9 @@ class Episode:
             mujoco.mj_step(m, d)
         if self.mech is not None:
             self.mech.step(m, d, self.dt_c)
-        self._check_state()
         self._step_count = getattr(self, "_step_count", 0) + 1
+        if self._step_count % 5 == 0:
+            self._check_state()
         if self._step_count % 2 == 0:
             self._monitor(phase, held)
         if d.time >= self._next_log:
@@ -990,13 +998,12 @@ class Episode:
 
         d = self.data
         force = self.breakage.update(self.model, d)
-        if self.breakage.broken and not self._broken:
+        if self.breakage.broken and not self._broken and self.cfg.task in ("egg", "grape"):
             self._broken = True
             self.metrics["broken_at"] = float(d.time)
             self.metrics["broken_force"] = force
-            if self.cfg.task in ("egg", "grape"):
-                raise _Fail(f"{self.cfg.object.kind} {'crushed' if self.spec.soft else 'broken'}: contact force "
-                            f"{force:.2f} N > limit {self.cfg.object.force_limit:g} N at t = {d.time:.2f} s")
+            raise _Fail(f"{self.cfg.object.kind} {'crushed' if self.spec.soft else 'broken'}: contact force "
+                        f"{force:.2f} N > limit {self.cfg.object.force_limit:g} N at t = {d.time:.2f} s")
         if held:
             gi = self.grasp_idx
             f_world, _, _ = pad_contact_forces(self.model, d, self.h.pad_geoms[gi])
