@@ -6,12 +6,12 @@ limits, nominal posture theta_0 and link sizes for every stage.
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import tomllib
 
 from ks_cli.errors import KsError
 

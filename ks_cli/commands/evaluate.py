@@ -36,8 +36,8 @@ def evaluate_kernels_cmd(
                                                       "or 'given' (--length-scale, --lam, --alpha). Default: cv."),
     length_scale: float = typer.Option(0.3, "--length-scale", help="Kernel length scale l for --select given "
                                                                    "(normalised time units). Default: 0.3."),
-    lam: float = typer.Option(0.1, "--lam", help="KMP regulariser lambda for --select given (> 0; also used for the "
-                                                 "covariance). Default: 0.1."),
+    lam: float = typer.Option(0.1, "--lam", help="KMP mean regulariser lambda for --select given (> 0). "
+                                                 "Default: 0.1."),
     alpha: float = typer.Option(1.0, "--alpha", help="Cauchy mixing coefficient for --select given (> 0). "
                                                      "Default: 1.0."),
     grid_length_scale: Optional[str] = typer.Option(None, "--grid-length-scale", help="CV grid of l (comma-"

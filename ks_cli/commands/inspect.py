@@ -7,12 +7,11 @@ from pathlib import Path
 from typing import Any
 
 import typer
+from rich.console import Console
 from rich.tree import Tree
 
 from ks_cli.artifacts import describe_artifact
 from ks_cli.commands._common import json_option, print_json
-
-from rich.console import Console
 
 
 def _fmt_attr(value: Any, limit: int = 100) -> str:

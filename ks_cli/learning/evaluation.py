@@ -245,7 +245,7 @@ def evaluate_kernels(model: SynergyModel, kernels: Sequence[str] = KERNEL_NAMES,
         cv_scores = np.full((len(objs), len(grid_k)), np.nan) if select == "cv" else None
         chosen: list[dict[str, float]] = []
         rh, eh, rt, et = (np.empty(len(objs)) for _ in range(4))
-        actual, pred, pvar = (np.empty((len(objs), n_points, k)) for _ in range(3))
+        actual, pred, pvar, fits = (np.empty((len(objs), n_points, k)) for _ in range(4))
         for f, o in enumerate(objs):
             if progress:
                 progress(f"{kernel}: held-out {o}")
@@ -266,14 +266,13 @@ def evaluate_kernels(model: SynergyModel, kernels: Sequence[str] = KERNEL_NAMES,
             pvar[f] = np.clip(np.diagonal(cov, axis1=1, axis2=2), 0.0, None)
             rh[f], eh[f] = _score(actual[f], mean)
             t_o, mu_o, s_o = own[o]
-            fit_pred = KMP(kernel=kernel, **chosen[f]).fit(t_o, mu_o, s_o).predict(t_o)
-            rt[f], et[f] = _score(mu_o, fit_pred)
-        fits = np.concatenate([KMP(kernel=kernel, **chosen[f]).fit(*own[o]).predict(own[o][0])
-                               for f, o in enumerate(objs)])
+            fits[f] = KMP(kernel=kernel, **chosen[f]).fit(t_o, mu_o, s_o).predict(t_o)
+            rt[f], et[f] = _score(mu_o, fits[f])
         acts = actual.reshape(-1, k)
         pooled = {"heldout_R": float(pearson_r(acts, pred.reshape(-1, k))),
                   "heldout_rmse": float(rmse(acts, pred.reshape(-1, k))),
-                  "train_R": float(pearson_r(acts, fits)), "train_rmse": float(rmse(acts, fits))}
+                  "train_R": float(pearson_r(acts, fits.reshape(-1, k))),
+                  "train_rmse": float(rmse(acts, fits.reshape(-1, k)))}
         results[kernel] = KernelResult(
             kernel=kernel, objects=list(objs), params=chosen, r_heldout=rh, rmse_heldout=eh, r_train=rt,
             rmse_train=et, pooled=pooled, t=own[objs[0]][0], actual=actual, predicted=pred, predicted_var=pvar,

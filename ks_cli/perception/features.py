@@ -62,9 +62,12 @@ def min_area_rectangle(uv: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     """
     from scipy.spatial import ConvexHull, QhullError
 
+    from ks_cli.perception.segmentation import _hull_candidates
+
     uv = np.asarray(uv, dtype=float)
     try:
-        hull = uv[ConvexHull(uv).vertices]
+        cand = _hull_candidates(uv)  # the same hull from the few points that can be its vertices
+        hull = cand[ConvexHull(cand).vertices]
     except (QhullError, ValueError):
         hull = uv
     if len(hull) < 3:

@@ -309,7 +309,9 @@ def perceive(
     if classifier is not None:
         _check_classifier(classifier)
     t = time.perf_counter()
-    members = [cloud[cluster_labels == k] for k in range(n_clusters)]
+    by_cluster = np.argsort(lab, kind="stable")  # one sort instead of a mask over the cloud per cluster
+    bounds = np.searchsorted(lab[by_cluster], np.arange(n_clusters + 1))
+    members = [cloud[idx[by_cluster[bounds[k]:bounds[k + 1]]]] for k in range(n_clusters)]
     feats = [cluster_features(m, table.coefficients, vp, normal_radius=params.normal_radius,
                               fpfh_radius=params.fpfh_radius, fpfh_voxel=params.fpfh_voxel,
                               fpfh_max_points=params.fpfh_max_points, stats_max_points=params.stats_max_points)

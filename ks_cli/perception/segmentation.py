@@ -214,17 +214,27 @@ def ransac_plane(points: np.ndarray, threshold: float, iterations: int, seed: in
     return model, inliers
 
 
-def _grid_components(uv: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray]:
+def _grid_components(uv: np.ndarray, cell: float, max_dense_cells: int = 4_000_000) -> tuple[np.ndarray, np.ndarray]:
     """Connected pieces of 2-D points (M, 2) on a square grid of side ``cell`` (m): two occupied
     cells are linked when they touch (8-neighbourhood, i.e. points up to about 1.5-2.8 cells
-    apart). Sort-based (memory O(M) whatever the extent). Returns the piece of each point (M,)
-    and the number of occupied cells of each piece."""
+    apart). An occupancy image labelled by ``scipy.ndimage.label`` when the grid has at most
+    ``max_dense_cells`` cells, else sorted cell keys and ``scipy.sparse.csgraph`` (memory O(M)
+    whatever the extent). Returns the piece of each point (M,) and the number of occupied cells
+    of each piece."""
+    ij = np.floor(uv / cell).astype(np.int64)
+    i, j = ij[:, 0] - ij[:, 0].min(), ij[:, 1] - ij[:, 1].min()
+    shape = (int(i.max()) + 1, int(j.max()) + 1)
+    if shape[0] * shape[1] <= max_dense_cells:
+        from scipy import ndimage
+
+        occupied = np.zeros(shape, dtype=bool)
+        occupied[i, j] = True
+        labels, n = ndimage.label(occupied, structure=np.ones((3, 3), dtype=bool))
+        return labels[i, j] - 1, np.bincount(labels.ravel(), minlength=n + 1)[1:]
     from scipy import sparse
     from scipy.sparse.csgraph import connected_components
 
-    ij = np.floor(uv / cell).astype(np.int64)
-    i, j = ij[:, 0] - ij[:, 0].min(), ij[:, 1] - ij[:, 1].min()
-    width = int(j.max()) + 3  # a free column on each side: the neighbour offsets never wrap
+    width = shape[1] + 2  # a free column on each side: the neighbour offsets never wrap
     cells, inverse = np.unique(i * width + (j + 1), return_inverse=True)
     rows, cols = [], []
     for off in (1, width - 1, width, width + 1):  # right, and the three cells of the next row
