@@ -7,8 +7,11 @@ cloud without down-sampling (``segment_plane`` on every point, ``cluster_dbscan`
 normals and FPFH per cluster), measured in the same run, and the ratio. Target: >= 30 frames per
 second for the library call on this 2-core machine.
 
-    python benchmarks/bench_perception.py            # 7 timed frames, baseline twice
-    python benchmarks/bench_perception.py --quick    # 3 frames, baseline once (smoke test)
+Other jobs share the 2 cores, so the median wall time of a frame is printed with the fastest
+frame (the least disturbed) and the CPU time of the process per frame.
+
+    python benchmarks/bench_perception.py            # 15 timed frames, baseline twice
+    python benchmarks/bench_perception.py --quick    # 5 frames, baseline once (smoke test)
 """
 
 from __future__ import annotations
@@ -98,23 +101,35 @@ def open3d_baseline(points: np.ndarray, params: PerceptionParams, viewpoint: np.
     return t
 
 
+def time_frames(points: np.ndarray, params: PerceptionParams, clf: ClusterClassifier, vp: np.ndarray,
+                frames: int) -> tuple[list[dict[str, float]], list[float], object]:
+    """Per-frame stage timings (wall, s), CPU seconds per frame, and the last result."""
+    perceive(points, params, clf, viewpoint=vp)  # warm-up (Open3D thread pool, first-call costs)
+    runs, cpu = [], []
+    for _ in range(frames):
+        c0 = time.process_time()
+        r = perceive(points, params, clf, viewpoint=vp)
+        cpu.append(time.process_time() - c0)
+        runs.append(r.timings)
+    return runs, cpu, r
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="smoke mode: 3 frames, baseline once")
+    ap.add_argument("--quick", action="store_true", help="smoke mode: 5 frames, baseline once")
     ap.add_argument("--json", action="store_true", help="print the numbers as one JSON object")
+    ap.add_argument("--frames", type=int, default=None, help="timed frames (default 15, --quick 5)")
     args = ap.parse_args(argv)
-    frames, base_repeat = (3, 1) if args.quick else (7, 2)
+    frames, base_repeat = (5, 1) if args.quick else (15, 2)
+    frames = args.frames or frames
     points, pose, truth = full_frame()
     vp = pose[:3, 3]
     params = PerceptionParams()
     clf = train_classifier(args.quick)
-    perceive(points, params, clf, viewpoint=vp)  # warm-up (Open3D thread pool, first-call costs)
-    runs = []
-    for _ in range(frames):
-        r = perceive(points, params, clf, viewpoint=vp)
-        runs.append(r.timings)
+    runs, cpu, r = time_frames(points, params, clf, vp, frames)
     stages = [k for k in runs[0] if k != "total"]
-    med = {k: float(np.median([r[k] for r in runs])) for k in runs[0]}
+    med = {k: float(np.median([x[k] for x in runs])) for k in runs[0]}
+    fastest = float(min(x["total"] for x in runs))
     # crop-box variant: the table region only (what a deployed camera would be configured with)
     box = (0.05, -0.65, 0.70, 1.05, 0.65, 1.30)
     boxed = [perceive(points, PerceptionParams(crop_box=box), clf, viewpoint=vp).timings["total"]
@@ -126,7 +141,10 @@ def main(argv: list[str] | None = None) -> int:
     labels = sorted(o.label for o in r.objects)
     res = {
         "n_points": int(len(points)), "frames": frames, "objects": labels, "truth": sorted(truth),
-        "pipeline_s": med, "pipeline_fps": 1.0 / med["total"], "pipeline_crop_box_fps": 1.0 / float(np.median(boxed)),
+        "pipeline_s": med, "pipeline_fps": 1.0 / med["total"], "pipeline_fastest_frame_fps": 1.0 / fastest,
+        "pipeline_cpu_s_per_frame": float(np.median(cpu)),
+        "pipeline_crop_box_fps": 1.0 / float(np.median(boxed)),
+        "pipeline_fastest_frame_s": {k: float(v) for k, v in min(runs, key=lambda x: x["total"]).items()},
         "open3d_full_resolution_s": bmed, "open3d_fps": 1.0 / bmed["total"],
         "speedup_vs_open3d": bmed["total"] / med["total"], "peak_rss_growth_mb_in_open3d_baseline": (rss1 - rss0) / 1024,
         "target_fps": 30.0,
@@ -136,9 +154,11 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     print(f"perception benchmark: one rendered 640 x 480 scene, {len(points)} points, 5 objects "
           f"({', '.join(sorted(truth))}); median of {frames} frames")
-    print(f"  ks perceive library call    {med['total'] * 1e3:8.1f} ms  {res['pipeline_fps']:6.1f} fps  (target >= 30)")
+    print(f"  ks perceive library call    {med['total'] * 1e3:8.1f} ms  {res['pipeline_fps']:6.1f} fps  (target >= 30; "
+          f"fastest frame {fastest * 1e3:.1f} ms = {1.0 / fastest:.1f} fps, CPU {np.median(cpu) * 1e3:.1f} ms/frame)")
+    fast = res["pipeline_fastest_frame_s"]
     for k in stages:
-        print(f"      {k:22s}  {med[k] * 1e3:8.1f} ms")
+        print(f"      {k:22s}  {med[k] * 1e3:8.1f} ms   (fastest frame {fast[k] * 1e3:6.1f} ms)")
     print(f"  same, with a crop box       {np.median(boxed) * 1e3:8.1f} ms  {res['pipeline_crop_box_fps']:6.1f} fps")
     print(f"  Open3D, full resolution     {bmed['total'] * 1e3:8.1f} ms  {res['open3d_fps']:6.1f} fps  "
           f"(ratio {res['speedup_vs_open3d']:.1f}x slower than the pipeline)")

@@ -198,3 +198,96 @@ def test_features_and_classifier_round_trip_identical(tmp_path):
     back2 = load_classifier(save_classifier(tmp_path / "c2.h5", clf2))
     assert np.array_equal(clf2.predict_proba(Xt), back2.predict_proba(Xt))
     assert np.array_equal(clf2.decision_function(Xt), back2.decision_function(Xt))
+
+
+# ----------------------------------------------------------------------------- speed-ups keep the results
+
+
+def _reference_voxel(points, voxel):
+    """np.unique over the integer cells: centroids in (x, y, z) cell order."""
+    cells = np.floor(points / voxel).astype(np.int64)
+    _, inv = np.unique(cells, axis=0, return_inverse=True)
+    inv = inv.ravel()
+    counts = np.bincount(inv)
+    return np.stack([np.bincount(inv, weights=points[:, k]) for k in range(3)], axis=1) / counts[:, None]
+
+
+def test_voxel_grid_equals_reference_including_huge_extents():
+    rng = np.random.default_rng(7)
+    pts = rng.normal(0, 0.3, (20000, 3)) + [0.5, -0.2, 0.8]
+    pts[:500] = pts[500:1000]  # duplicates
+    for voxel in (0.004, 0.02, 0.3):
+        assert np.allclose(voxel_down_sample(pts, voxel), _reference_voxel(pts, voxel), rtol=0, atol=1e-12)
+    # an extent whose packed cell key does not fit in 63 bits: lexicographic fallback
+    far = np.vstack([pts, [[4e4, -4e4, 3e4]]])
+    assert np.allclose(voxel_down_sample(far, 1e-4), _reference_voxel(far, 1e-4), rtol=0, atol=1e-9)
+    assert np.array_equal(voxel_down_sample(pts[:1], 0.01), pts[:1])
+
+
+def test_hull_candidates_give_the_same_hull():
+    from scipy.spatial import ConvexHull
+
+    from ks_cli.perception.segmentation import _hull_candidates
+
+    rng = np.random.default_rng(8)
+    for trial in range(60):
+        uv = rng.normal(size=(int(rng.integers(70, 4000)), 2)) * rng.uniform(0.05, 2.0, 2)
+        if trial % 4 == 0:
+            uv = np.round(uv, 1)  # duplicates and collinear points
+        full, cand = ConvexHull(uv), ConvexHull(_hull_candidates(uv))
+        assert len(_hull_candidates(uv)) <= len(uv)
+        assert np.isclose(full.volume, cand.volume, rtol=1e-12, atol=0)
+        assert np.array_equal(np.unique(uv[full.vertices], axis=0), np.unique(cand.points[cand.vertices], axis=0))
+
+
+def test_plane_connectivity_grid_dense_equals_sparse():
+    from ks_cli.perception.segmentation import _grid_components
+
+    rng = np.random.default_rng(9)
+    for _ in range(20):
+        uv = rng.uniform(0, rng.uniform(0.05, 2.0), (int(rng.integers(10, 4000)), 2))
+        cell = float(rng.uniform(0.005, 0.05))
+        a, na = _grid_components(uv, cell)
+        b, nb = _grid_components(uv, cell, max_dense_cells=0)
+        assert len(set(zip(a.tolist(), b.tolist()))) == len(set(a.tolist())) == len(set(b.tolist()))
+        assert sorted(na.tolist()) == sorted(nb.tolist())
+    # two strips 3 cells apart are two pieces; 1 cell apart (touching cells) one piece
+    strip = np.c_[np.linspace(0, 1, 400), np.zeros(400)]
+    assert len(_grid_components(np.vstack([strip, strip + [0, 0.035]]), 0.01)[1]) == 2
+    assert len(_grid_components(np.vstack([strip, strip + [0, 0.012]]), 0.01)[1]) == 1
+
+
+def test_adaptive_ransac_is_deterministic_and_accurate():
+    from ks_cli.perception.segmentation import adaptive_iterations
+
+    assert adaptive_iterations(0.5, 0.99) == 35  # log(0.01) / log(1 - 0.125)
+    assert adaptive_iterations(1.0, 0.99) == 1 and adaptive_iterations(0.3, 1.0) > 10**9
+    rng = np.random.default_rng(10)
+    pts, normal = _noisy_plane(rng, outliers=4000)
+    a = ransac_plane(pts, 0.006, 200, seed=4, probability=0.999)
+    b = ransac_plane(pts, 0.006, 200, seed=4, probability=0.999)
+    assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+    assert np.degrees(np.arccos(min(1.0, abs(float(a[0][:3] @ normal))))) < 2.0
+    for prob in (0.999, 1.0):
+        planes = peel_planes(pts, 0.006, 200, 1, 0.2, seed=3, probability=prob)
+        angle = np.degrees(np.arccos(min(1.0, abs(float(planes[0].normal @ normal)))))
+        assert angle < 0.2 and abs(planes[0].n_inliers - 20000) < 400
+
+
+def test_feature_caps_leave_small_clusters_unchanged_and_bound_large_ones():
+    from ks_cli.perception.features import mean_fpfh
+
+    rng = np.random.default_rng(11)
+    table = np.array([0.0, 0.0, 1.0, 0.0])
+    vp = np.array([0.0, -0.5, 0.6])
+    small = rng.uniform(-1, 1, (200, 3)) * [0.02, 0.02, 0.02] + [0, 0, 0.02]
+    assert np.array_equal(cluster_features(small, table, vp),
+                          cluster_features(small, table, vp, fpfh_max_points=0, stats_max_points=0))
+    # a 30 x 30 cm plate-like cluster: the capped features stay close to the uncapped ones
+    big = np.c_[rng.uniform(-0.15, 0.15, (6000, 2)), rng.normal(0.01, 0.0005, 6000)]
+    capped = cluster_features(big, table, vp)
+    full = cluster_features(big, table, vp, fpfh_max_points=0, stats_max_points=0)
+    head = slice(0, 16)  # geometric features: extents, heights, eigenvalue ratios, area, curvature
+    assert np.allclose(capped[head], full[head], rtol=0.1, atol=2e-3)
+    assert np.abs(capped[16:] - full[16:]).max() < 0.15  # FPFH bins (fractions of each 11-bin block)
+    assert np.all(np.isfinite(mean_fpfh(big, vp, 0.02, 0.03, 0.008, max_points=50)))

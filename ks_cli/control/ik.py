@@ -139,6 +139,17 @@ def dls_step(
         err = err * w
     m, n = J.shape
     q_rest_a = None if (q_rest is None or null_gain <= 0.0) else np.asarray(q_rest, dtype=float)
+    eye_m = np.eye(m)
+    # fast path (every joint free), the same arithmetic as the loop below
+    dq0 = np.zeros(n) if q_rest_a is None else null_gain * (q_rest_a - q)
+    dq = dq0 + J.T @ np.linalg.solve(J @ J.T + damping ** 2 * eye_m, err - J @ dq0)
+    if max_step is not None and n:
+        peak = float(np.max(np.abs(dq)))
+        if peak > max_step:
+            dq *= max_step / peak
+    q_new = q + dq
+    if np.all(q_new >= lower) and np.all(q_new <= upper):
+        return q_new
     active = np.ones(n, dtype=bool)
     dq = np.zeros(n)
     for _ in range(4):

@@ -14,6 +14,7 @@ Layout (all arrays sampled at the logging rate; T samples, J hand joints, k syne
     /series/synergy_ref_std    (T, k)     -     KMP standard deviation (band)
     /series/fingertip_force    (T, 5, 3)  N     [normal, t1, t2] per finger (thumb..little)
     /series/friction_margin    (T, 5)     -     1 - |F_t| / (mu F_n); NaN when not in contact
+    /series/grip_force         (T,)       N     grip force the controller measures (thumb + fingers) / 2
     /series/force_target       (T,)       N     regulator's grip target
     /series/squeeze            (T,)       m     regulator's closure beyond the surface
     /series/object_pos         (T, 3)     m
@@ -38,7 +39,7 @@ KIND = "task_run"
 
 _UNITS = {
     "t": "s", "arm_q": "rad", "hand_q": "rad", "hand_cmd": "rad", "fingertip_force": "N",
-    "force_target": "N", "squeeze": "m", "object_pos": "m", "poured": "g",
+    "force_target": "N", "grip_force": "N", "squeeze": "m", "object_pos": "m", "poured": "g",
 }
 
 

@@ -17,8 +17,8 @@ from scipy.spatial import cKDTree
 
 
 def _components(n: int, i: np.ndarray, j: np.ndarray) -> np.ndarray:
-    g = sparse.coo_matrix((np.ones(i.size, dtype=np.int8), (i, j)), shape=(n, n)).tocsr()
-    return connected_components(g, directed=False)[1]
+    g = sparse.coo_matrix((np.ones(i.size, dtype=np.int8), (i, j)), shape=(n, n))
+    return connected_components(g, directed=False)[1]  # converts once, without sorting the indices
 
 
 def euclidean_clusters(

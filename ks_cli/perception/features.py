@@ -133,7 +133,7 @@ def mean_fpfh(points: np.ndarray, viewpoint: np.ndarray, normal_radius: float, f
     histogram then does not depend on how densely the sensor sampled the object. When more than
     ``max_points`` cells remain (0 = no limit), the grid is coarsened (by the square root of the
     excess, as a surface's cell count falls with the square of the cell) until at most
-    ``max_points`` do: Open3D's FPFH costs ~20 us per point and neighbour pair, so an
+    ``max_points`` do: Open3D's FPFH costs ~20 us per point with 75 neighbours, so an
     egg tray on the 8 mm grid (1000 points, 75 neighbours each) would cost 20 ms alone.
     """
     from ks_cli._o3d import o3d
@@ -160,7 +160,7 @@ def mean_fpfh(points: np.ndarray, viewpoint: np.ndarray, normal_radius: float, f
 
 def cluster_features(points: np.ndarray, table: np.ndarray, viewpoint: np.ndarray, *,
                      normal_radius: float = 0.02, fpfh_radius: float = 0.03, fpfh_voxel: float = 0.008,
-                     fpfh_max_points: int = 256, stats_max_points: int = 512) -> np.ndarray:
+                     fpfh_max_points: int = 128, stats_max_points: int = 256) -> np.ndarray:
     """The feature vector (len(FEATURE_NAMES),) of one cluster.
 
     Parameters

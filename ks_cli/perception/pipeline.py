@@ -75,7 +75,7 @@ class PerceptionParams:
     plane_threshold: float = 0.007
     plane_iterations: int = 200
     ransac_sample: int = 2_000
-    ransac_probability: float = 0.9999
+    ransac_probability: float = 0.999
     max_planes: int = 3
     plane_stop_fraction: float = 0.2
     plane_min_extent: float = 0.25
@@ -91,8 +91,8 @@ class PerceptionParams:
     normal_radius: float = 0.02
     fpfh_radius: float = 0.03
     fpfh_voxel: float = 0.008
-    fpfh_max_points: int = 256
-    stats_max_points: int = 512
+    fpfh_max_points: int = 128
+    stats_max_points: int = 256
     seed: int = 0
 
     def to_dict(self) -> dict[str, Any]:
@@ -250,7 +250,10 @@ def perceive(
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise KsError(f"expected points of shape (N, 3), got {pts.shape}")
     n_input = len(pts)
-    finite = np.isfinite(pts[:, 0] + pts[:, 1] + pts[:, 2])  # NaN and inf propagate through the sum
+    total = pts[:, 0] + pts[:, 1]  # NaN and inf propagate through the sum (per column: fast)
+    total += pts[:, 2]
+    finite = np.isfinite(total)
+    del total
     n_invalid = int(n_input - np.count_nonzero(finite))
     if n_invalid:
         pts = pts[finite]

@@ -65,6 +65,8 @@ def plot_task_run(path: str | Path, series: Mapping[str, np.ndarray], phase_name
         j = FINGER_NAMES.index(f)
         mag = np.linalg.norm(F[:, j, :], axis=1)
         ax.plot(t, mag, lw=1.0, color=colours[i % len(colours)], label=f"{f} |F|")
+    if "grip_force" in series:
+        ax.plot(t, np.asarray(series["grip_force"], dtype=float), color="k", lw=1.4, label="grip force (regulated)")
     if "force_target" in series:
         ax.plot(t, np.asarray(series["force_target"], dtype=float), "k--", lw=0.8, label="regulator target")
     ax.set_ylabel("fingertip force (N)")

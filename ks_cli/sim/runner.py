@@ -246,7 +246,11 @@ class Episode:
 
     def __init__(self, cfg: TaskConfig, hand: HandConfig, ref: SynergyReference, classifier: Any = None,
                  options: EpisodeOptions | None = None) -> None:
-        import mujoco
+        try:
+            import mujoco
+        except Exception as exc:  # e.g. MUJOCO_GL names a GL backend this machine lacks
+            raise KsError(f"cannot import mujoco ({type(exc).__name__}: {exc}); check the MUJOCO_GL "
+                          "environment variable (unset it, or use egl)") from None
 
         from ks_cli.control.kinematics import hand_geometry
         from ks_cli.sim.robot import RobotHandles, robot_fragment, robot_layout
@@ -422,7 +426,8 @@ class Episode:
         mujoco.mj_forward(m, d)
         log: dict[str, list] = {k: [] for k in (
             "t", "phase", "arm_q", "hand_q", "hand_cmd", "synergy", "synergy_ref", "synergy_ref_std",
-            "fingertip_force", "friction_margin", "force_target", "squeeze", "object_pos", "object_quat", "poured")}
+            "fingertip_force", "friction_margin", "grip_force", "force_target", "squeeze", "object_pos", "object_quat",
+            "poured")}
         self._log = log
         self._next_log = 0.0
         self._step_count = 0
@@ -822,8 +827,9 @@ class Episode:
         t0 = self.data.time
         p, R, _ = self._palm_fk(self.q_cmd)
         self._mode = "release"
-        e_hold = self.e_cmd.copy()
         s0 = self.s
+        # the reference part of the command (the squeeze s is faded out separately)
+        e_hold = self.e_cmd - self.mapping.squeeze_direction * (s0 / max(self.mapping.aperture_rate, 1e-9))
         while self.data.time - t0 < 0.5:
             u = min_jerk((self.data.time - t0) / 0.4)
             self.s = s0 * (1 - u)
@@ -1039,6 +1045,7 @@ class Episode:
         mg = np.full(5, np.nan)
         mg[self.grasp_idx] = friction_margin(self.contact, self.cfg.object.friction)
         L["friction_margin"].append(mg)
+        L["grip_force"].append(float(self.grip_w @ self.contact[:, 0]))
         L["force_target"].append(getattr(getattr(self, "regulator", None), "target_", 0.0))
         L["squeeze"].append(self.s)
         L["object_pos"].append(d.xpos[self.obj_body].copy())

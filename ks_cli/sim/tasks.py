@@ -13,7 +13,7 @@
   put it down. Success: the poured amount lands within ``[target_min, target_max]`` (g), the
   bottle is never dropped.
 * ``grape``: pick the grape, carry it over the bowl, release it. Success: the grape rests inside
-  the bowl's rim circle and was never crushed.
+  the bowl's rim circle and was never crushed. (Needs a 4-synergy model: docs/tasks.md.)
 
 Phases (in order; `PHASES`): ``perceive``, ``approach``, ``descend``, ``grasp``, ``lift``,
 ``carry``, ``manipulate``, ``place``, ``release``, ``retreat``, ``done``.

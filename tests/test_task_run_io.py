@@ -1,0 +1,35 @@
+"""The task_run artifact round trip (single run and trials)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ks_cli.io.task_run import read_task_run, write_task_run
+from ks_cli.sim.tasks import PHASES
+
+
+def test_single_run_round_trip(tmp_path):
+    T = 7
+    series = {"t": np.linspace(0, 1, T), "phase": np.arange(T) % len(PHASES),
+              "fingertip_force": np.random.default_rng(0).normal(size=(T, 5, 3)),
+              "friction_margin": np.full((T, 5), np.nan)}
+    p = write_task_run(tmp_path / "r.h5", task="egg", success=True, reason="ok",
+                       metrics={"grip_force_mean": 2.5, "broken": False, "min_friction_margin": float("nan")},
+                       series=series, phase_names=PHASES, seed=3)
+    r = read_task_run(p)
+    assert r["attrs"]["task"] == "egg" and r["attrs"]["success"]
+    assert r["metrics"]["grip_force_mean"] == 2.5 and r["metrics"]["min_friction_margin"] is None
+    np.testing.assert_allclose(r["series"]["fingertip_force"], series["fingertip_force"])
+    assert list(r["phase_names"]) == list(PHASES)
+
+
+def test_trials_round_trip(tmp_path):
+    trials = {"success": np.array([True, False, True]), "reason": ["a", "egg dropped", "c"],
+              "grip_force_mean": np.array([2.4, 0.5, 2.6])}
+    p = write_task_run(tmp_path / "t.h5", task="egg", success=False, reason="2/3", metrics={"success_rate": 2 / 3},
+                       series=None, phase_names=PHASES, trials=trials, summary={"failures": {"egg dropped": 1}})
+    r = read_task_run(p)
+    assert r["attrs"]["n_trials"] == 3
+    np.testing.assert_array_equal(r["trials"]["success"], trials["success"])
+    assert r["trials"]["reason"] == trials["reason"]
+    assert r["attrs"]["summary"]["failures"] == {"egg dropped": 1}
