@@ -291,3 +291,11 @@ def test_feature_caps_leave_small_clusters_unchanged_and_bound_large_ones():
     assert np.allclose(capped[head], full[head], rtol=0.1, atol=2e-3)
     assert np.abs(capped[16:] - full[16:]).max() < 0.15  # FPFH bins (fractions of each 11-bin block)
     assert np.all(np.isfinite(mean_fpfh(big, vp, 0.02, 0.03, 0.008, max_points=50)))
+
+
+def test_params_from_an_older_config_take_the_new_defaults():
+    old = {k: v for k, v in PerceptionParams().to_dict().items()
+           if k not in ("ransac_probability", "fpfh_max_points", "stats_max_points")}
+    p = PerceptionParams.from_dict(old)
+    assert p == PerceptionParams()
+    assert PerceptionParams.from_dict(PerceptionParams(ransac_probability=1.0).to_dict()).ransac_probability == 1.0

@@ -19,12 +19,13 @@ Features
   each point's 12 nearest neighbours.
 * ``fpfh_00..32``: mean Fast Point Feature Histogram (Open3D) of the cluster thinned to an 8 mm
   grid, normals oriented toward the viewpoint; a cluster that keeps more than ``fpfh_max_points``
-  points on that grid is thinned on a coarser grid until it does not.
+  points on that grid is thinned on a coarser grid until it does not, with the normal and FPFH
+  radii scaled by the same factor (the descriptor at a coarser scale).
 
 Cost (v3): the spacing and curvature statistics are taken at ``stats_max_points`` evenly spread
 points of the cluster (their neighbours come from every point), and the FPFH runs on at most
-``fpfh_max_points`` points, so a cluster costs about 1-2 ms whatever its size (v2: FPFH on every
-8 mm cell, ~20 ms for an egg tray seen at 0.6 m).
+``fpfh_max_points`` points, so a cluster costs a few milliseconds whatever its size (v2: FPFH on
+every 8 mm cell, ~20 ms for an egg tray at 0.6 m).
 """
 
 from __future__ import annotations
@@ -120,7 +121,11 @@ def surface_variation(points: np.ndarray, k: int = 12, tree: cKDTree | None = No
         _, neighbours = tree.query(points, k=k)
     nb = points[neighbours[:, :k]]  # (N, k, 3)
     nb -= nb.sum(axis=1, keepdims=True) / k
-    cov = np.matmul(nb.transpose(0, 2, 1), nb) / k  # batched 3 x 3 scatter matrices
+    # batched 3 x 3 scatter matrices, entry by entry (no BLAS: thousands of tiny products)
+    x, y, z = nb[:, :, 0], nb[:, :, 1], nb[:, :, 2]
+    xx, yy, zz = (x * x).sum(1), (y * y).sum(1), (z * z).sum(1)
+    xy, xz, yz = (x * y).sum(1), (x * z).sum(1), (y * z).sum(1)
+    cov = np.stack([xx, xy, xz, xy, yy, yz, xz, yz, zz], axis=1).reshape(-1, 3, 3) / k
     w = np.linalg.eigvalsh(cov)
     return w[:, 0] / np.maximum(w.sum(axis=1), 1e-18)
 
@@ -133,8 +138,10 @@ def mean_fpfh(points: np.ndarray, viewpoint: np.ndarray, normal_radius: float, f
     histogram then does not depend on how densely the sensor sampled the object. When more than
     ``max_points`` cells remain (0 = no limit), the grid is coarsened (by the square root of the
     excess, as a surface's cell count falls with the square of the cell) until at most
-    ``max_points`` do: Open3D's FPFH costs ~20 us per point with 75 neighbours, so an
-    egg tray on the 8 mm grid (1000 points, 75 neighbours each) would cost 20 ms alone.
+    ``max_points`` do, and the normal and FPFH radii are scaled with the grid (the same
+    descriptor at a coarser scale: each point keeps about as many neighbours). Open3D's FPFH
+    costs ~20 us per point with 75 neighbours: an egg tray on the 8 mm grid (1000 points) would
+    cost 20 ms alone, ~3 ms with 128 points.
     """
     from ks_cli._o3d import o3d
     from ks_cli.perception.segmentation import voxel_down_sample
@@ -148,6 +155,8 @@ def mean_fpfh(points: np.ndarray, viewpoint: np.ndarray, normal_radius: float, f
             voxel *= 1.02 * np.sqrt(len(thin) / max_points)
             thin = voxel_down_sample(points, voxel)
         points = thin
+        scale = voxel / fpfh_voxel  # the same descriptor at a coarser scale: radii grow with the grid
+        normal_radius, fpfh_radius = normal_radius * scale, fpfh_radius * scale
     if len(points) < 5:
         return np.zeros(N_FPFH)
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(points, dtype=np.float64)))

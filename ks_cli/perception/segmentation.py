@@ -127,7 +127,7 @@ def voxel_down_sample(points: np.ndarray, voxel: float) -> np.ndarray:
 
 def fit_plane_lsq(points: np.ndarray) -> np.ndarray:
     """Least-squares (total least squares, SVD) plane (4,) through points (M, 3), unit normal."""
-    c = np.ones(len(points)) @ points / len(points)  # BLAS; points.mean(axis=0) is ~20x slower
+    c = np.array([points[:, k].sum() for k in range(3)]) / len(points)  # per column: ~20x faster than mean(axis=0)
     d = points - c
     _, vecs = np.linalg.eigh(d.T @ d)  # smallest eigenvector of the scatter matrix = the normal
     n = vecs[:, 0]
@@ -345,19 +345,17 @@ def peel_planes(
             sample_inl = grown
             refit = fit_plane_lsq(sample[sample_inl])
         inl = _plane_inliers(points, refit, threshold, free)
-        if inl.size < 3:
+        if inl.size < 3 or (i > 0 and inl.size < min_fraction * n_total):
             break
-        refit = fit_plane_lsq(points[inl])
+        pts_in = points[inl]
+        refit = fit_plane_lsq(pts_in)
         refit = _orient(refit, up, False) if up is not None else _orient(refit, vp, True)
         model = _orient(model, refit[:3], False)
-        pts_in = points[inl]
+        # a further plane must be one contiguous surface (a wall, the floor), not a slice through
+        # several objects that happen to be coplanar within the threshold
+        if i > 0 and min(_largest_piece_extent(pts_in, refit[:3], connect_radius)) < min_extent:
+            break
         extent = _inplane_extent(pts_in, refit[:3])
-        if i > 0:
-            # a further plane must be one contiguous surface (a wall, the floor), not a slice through
-            # several objects that happen to be coplanar within the threshold
-            if inl.size < min_fraction * n_total or \
-                    min(_largest_piece_extent(pts_in, refit[:3], connect_radius)) < min_extent:
-                break
         planes.append(Plane(refit, inl, model, extent))
         free[inl] = False
         remaining = np.flatnonzero(free)
@@ -420,15 +418,18 @@ def choose_table(planes: list[Plane], points: np.ndarray, up: np.ndarray, max_ti
     return idx, p
 
 
-def _hull_candidates(uv: np.ndarray, n_dirs: int = 16) -> np.ndarray:
+def _hull_candidates(uv: np.ndarray) -> np.ndarray:
     """The 2-D points (M, 2) that can be vertices of their convex hull (Akl-Toussaint): points
-    strictly inside the polygon of the extreme points in ``n_dirs`` directions are dropped, so
-    that Qhull sees a few hundred points instead of the table's tens of thousands (same hull)."""
-    if len(uv) < 4 * n_dirs:
+    strictly inside the octagon of the extreme points along u, v, u + v and u - v are dropped, so
+    that Qhull sees a few thousand points instead of the table's tens of thousands (same hull).
+    Element-wise on the two coordinate columns (no small matrix products, which a threaded BLAS
+    starts slowly on a busy machine)."""
+    if len(uv) < 64:
         return uv
-    ang = np.arange(n_dirs) * (2.0 * np.pi / n_dirs)
-    uv_t = np.ascontiguousarray(uv.T)  # (2, M): row-wise reductions below are the fast ones
-    ext = np.argmax(np.stack([np.cos(ang), np.sin(ang)], axis=1) @ uv_t, axis=1)  # counter-clockwise extremes
+    u, v = np.ascontiguousarray(uv[:, 0]), np.ascontiguousarray(uv[:, 1])
+    s, d = u + v, u - v
+    # counter-clockwise extremes: +u, +(u + v), +v, -(u - v), -u, -(u + v), -v, +(u - v)
+    ext = np.array([u.argmax(), s.argmax(), v.argmax(), d.argmin(), u.argmin(), s.argmin(), v.argmin(), d.argmax()])
     ext = ext[np.r_[True, ext[1:] != ext[:-1]]]
     if ext.size > 1 and ext[0] == ext[-1]:
         ext = ext[:-1]
@@ -436,10 +437,11 @@ def _hull_candidates(uv: np.ndarray, n_dirs: int = 16) -> np.ndarray:
         return uv
     poly = uv[ext]
     edge = np.roll(poly, -1, axis=0) - poly
-    normal = np.stack([-edge[:, 1], edge[:, 0]], axis=1)  # inward normals of a counter-clockwise polygon
-    offset = np.einsum("ij,ij->i", normal, poly)
-    margin = 1e-9 * (float(np.abs(poly).max()) + 1.0) * np.abs(normal).sum(axis=1)
-    inside = np.all(normal @ uv_t > (offset + margin)[:, None], axis=0)  # strictly inside every edge
+    margin = 1e-9 * (float(np.abs(poly).max()) + 1.0)
+    inside = np.ones(len(uv), dtype=bool)
+    for (ex, ey), (px, py) in zip(edge, poly):
+        # strictly left of every counter-clockwise edge: cross(edge, p - vertex) > margin
+        inside &= ex * v - ey * u > ex * py - ey * px + margin * (abs(ex) + abs(ey))
     return uv[~inside]
 
 
