@@ -10,12 +10,14 @@ from ks_cli.perception.classifier import UNKNOWN, ClusterClassifier
 from ks_cli.perception.clustering import euclidean_clusters
 from ks_cli.perception.features import FEATURE_NAMES, FEATURE_SET, cluster_features, min_area_rectangle
 from ks_cli.perception.pipeline import PerceptionParams, check_rigid, match_clusters, perceive
-from ks_cli.perception.pose import principal_axes, quat_wxyz_to_rotation, rotation_to_quat_wxyz
+from ks_cli.perception.pose import principal_axes
 from ks_cli.perception.segmentation import fit_plane_lsq, peel_planes, ransac_plane, voxel_down_sample
 from ks_cli.sim.camera import DepthNoise, Intrinsics, look_at
 from ks_cli.sim.objects import ObjectSpec
 from ks_cli.sim.scenes import SceneConfig, render_scene, simulate_scenes
 from ks_cli.sim.world import TABLE_HEIGHT, Placement
+from ks_cli.transforms import matrix_from_quat_wxyz as quat_wxyz_to_rotation
+from ks_cli.transforms import quat_wxyz_from_matrix as rotation_to_quat_wxyz
 
 
 def _noisy_plane(rng, n=20000, normal=(0.2, -0.3, 0.93), sigma=0.002, outliers=3000):

@@ -34,6 +34,7 @@ import numpy as np
 from ks_cli.config import HandConfig
 from ks_cli.control.kinematics import FINGERS, fingertip_frames, fingertip_jacobian, hand_geometry
 from ks_cli.errors import KsError
+from ks_cli.transforms import quat_wxyz_from_matrix
 
 
 @dataclass(frozen=True)
@@ -238,7 +239,7 @@ def _place_obstacles(frames: np.ndarray, rng: np.random.Generator, data: Any,
         tilt = rng.uniform(0, tilt_max) * ax / (np.linalg.norm(ax) + 1e-12)
         Rt = R @ _rot(np.array([tilt[0], tilt[1], 0.0]))
         data.mocap_pos[mocap[f]] = frames[f, :3, 3] + Rt[:, 2] * (half[2] + 0.0005)
-        data.mocap_quat[mocap[f]] = _quat(Rt)
+        data.mocap_quat[mocap[f]] = quat_wxyz_from_matrix(Rt)
 
 
 def _rot(rv: np.ndarray) -> np.ndarray:
@@ -249,11 +250,6 @@ def _rot(rv: np.ndarray) -> np.ndarray:
     K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
     return np.eye(3) + np.sin(a) * K + (1 - np.cos(a)) * (K @ K)
 
-
-def _quat(R: np.ndarray) -> np.ndarray:
-    from ks_cli.sim.robot import _mat_to_quat
-
-    return _mat_to_quat(R)
 
 
 # -------------------------------------------------------------------------------------- MLP

@@ -85,7 +85,7 @@ def read_extrinsic(path: str | Path) -> np.ndarray:
     """A camera-to-base 4 x 4 rigid transform from ``.npy`` or JSON (a 4 x 4 nested list, or an object
     with ``matrix`` / ``extrinsic``, or with ``translation`` (3) and ``quat_wxyz`` (4)); validated rigid."""
     from ks_cli.perception.pipeline import check_rigid
-    from ks_cli.perception.pose import quat_wxyz_to_rotation
+    from ks_cli.transforms import matrix_from_quat_wxyz
 
     p = Path(path)
     _check_file(p)
@@ -99,7 +99,7 @@ def read_extrinsic(path: str | Path) -> np.ndarray:
                     T = np.asarray(d.get("matrix", d.get("extrinsic")), dtype=float)
                 elif "translation" in d and ("quat_wxyz" in d or "rotation_wxyz" in d):
                     T = np.eye(4)
-                    T[:3, :3] = quat_wxyz_to_rotation(np.asarray(d.get("quat_wxyz", d.get("rotation_wxyz")), dtype=float))
+                    T[:3, :3] = matrix_from_quat_wxyz(np.asarray(d.get("quat_wxyz", d.get("rotation_wxyz")), dtype=float))
                     T[:3, 3] = np.asarray(d["translation"], dtype=float)
                 else:
                     raise ValueError("expected keys 'matrix', or 'translation' and 'quat_wxyz'")

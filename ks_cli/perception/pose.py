@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ks_cli.perception.features import min_area_rectangle, table_basis
+from ks_cli.transforms import quat_wxyz_from_matrix
 
 SHAPE_PRIORS: dict[str, str] = {"egg": "round", "grape": "round", "sphere": "round"}
 """Shape prior per class; classes not listed are ``upright``."""
@@ -54,34 +55,6 @@ class ObjectPose:
     radius: float = float("nan")
 
 
-def rotation_to_quat_wxyz(R: np.ndarray) -> np.ndarray:
-    """Unit quaternion (4,) w-first with w >= 0 of a rotation matrix (3, 3)."""
-    R = np.asarray(R, dtype=float)
-    tr = np.trace(R)
-    if tr > 0:
-        s = 2.0 * np.sqrt(tr + 1.0)
-        q = np.array([0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s])
-    else:
-        i = int(np.argmax(np.diag(R)))
-        j, k = (i + 1) % 3, (i + 2) % 3
-        s = 2.0 * np.sqrt(max(1.0 + R[i, i] - R[j, j] - R[k, k], 1e-18))
-        q = np.zeros(4)
-        q[0] = (R[k, j] - R[j, k]) / s
-        q[1 + i] = 0.25 * s
-        q[1 + j] = (R[j, i] + R[i, j]) / s
-        q[1 + k] = (R[k, i] + R[i, k]) / s
-    q /= np.linalg.norm(q)
-    return q if q[0] >= 0 else -q
-
-
-def quat_wxyz_to_rotation(q: np.ndarray) -> np.ndarray:
-    """Rotation matrix (3, 3) of a quaternion (4,) w first."""
-    w, x, y, z = np.asarray(q, dtype=float) / np.linalg.norm(q)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
 
 
 def _sign_stable(v: np.ndarray, refs: tuple[np.ndarray, ...]) -> np.ndarray:
@@ -162,5 +135,5 @@ def estimate_pose(points: np.ndarray, table: np.ndarray, viewpoint: np.ndarray, 
     else:
         prior = "upright"
         c = basis @ centre_uv + (-d) * n + (top / 2.0) * n
-    return ObjectPose(centroid=c, centroid_raw=raw, rotation=R, orientation_wxyz=rotation_to_quat_wxyz(R),
+    return ObjectPose(centroid=c, centroid_raw=raw, rotation=R, orientation_wxyz=quat_wxyz_from_matrix(R),
                       extent=extent, prior=prior, correction=c - raw, radius=radius)

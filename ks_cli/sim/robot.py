@@ -57,6 +57,7 @@ from ks_cli.control.kinematics import (
 )
 from ks_cli.errors import KsError
 from ks_cli.sim.mjcf import MjcfFragment
+from ks_cli.transforms import quat_wxyz_from_matrix
 
 HAND_GEOM_GROUP = 4
 ARM_GEOM_GROUP = 3
@@ -78,25 +79,6 @@ ARM_ACTUATORS = tuple(f"panda_actuator{i}" for i in range(1, 8))
 def _f(v: Any) -> str:
     return " ".join(f"{float(x):.10g}" for x in np.atleast_1d(v))
 
-
-def _mat_to_quat(R: np.ndarray) -> np.ndarray:
-    """Unit quaternion (w, x, y, z) of a rotation matrix (Shepperd's method)."""
-    R = np.asarray(R, dtype=float)
-    t = np.trace(R)
-    if t > 0:
-        s = 2.0 * np.sqrt(t + 1.0)
-        q = [0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s]
-    else:
-        i = int(np.argmax(np.diag(R)))
-        j, k = (i + 1) % 3, (i + 2) % 3
-        s = 2.0 * np.sqrt(1.0 + R[i, i] - R[j, j] - R[k, k])
-        q = [0.0, 0.0, 0.0, 0.0]
-        q[0] = (R[k, j] - R[j, k]) / s
-        q[1 + i] = 0.25 * s
-        q[1 + j] = (R[j, i] + R[i, j]) / s
-        q[1 + k] = (R[k, i] + R[i, k]) / s
-    q = np.asarray(q)
-    return q / np.linalg.norm(q)
 
 
 # ------------------------------------------------------------------------------------ layout
@@ -213,7 +195,7 @@ def _hand_body_xml(hand: HandConfig, geom: HandGeometry, p: str, pos: np.ndarray
         for k, link in enumerate(chain):
             lo, up = sorted((link.lower, link.upper))
             lines += [
-                f'{ind}<body name="{p}{link.name}" pos="{_f(link.pos)}" quat="{_f(_mat_to_quat(link.rot))}"{gc}>',
+                f'{ind}<body name="{p}{link.name}" pos="{_f(link.pos)}" quat="{_f(quat_wxyz_from_matrix(link.rot))}"{gc}>',
                 f'{ind}  <joint name="{p}{link.joint}" type="hinge" axis="{_f(link.axis)}" range="{lo:.10g} {up:.10g}" '
                 f'damping="{sv["damping"]:g}" armature="{sv["armature"]:g}" limited="true"/>',
                 f'{ind}  <geom name="{p}{link.name}_geom" type="capsule" fromto="{_f(link.capsule.ravel())}" '
@@ -308,7 +290,7 @@ def robot_fragment(
         )
     T = geom.palm_in_flange
     palm_pos = T[:3, 3] + np.array([0.0, 0.0, PANDA_FLANGE_D])
-    lines.append(_hand_body_xml(hand, geom, p, palm_pos, _mat_to_quat(T[:3, :3]), ind, gravcomp=True))
+    lines.append(_hand_body_xml(hand, geom, p, palm_pos, quat_wxyz_from_matrix(T[:3, :3]), ind, gravcomp=True))
     for _ in range(7):
         ind = ind[:-2]
         lines.append(f"{ind}</body>")

@@ -18,6 +18,7 @@ import numpy as np
 from ks_cli.sim.camera import DepthCamera, DepthNoise, Intrinsics, look_at
 from ks_cli.sim.objects import CATALOGUE
 from ks_cli.sim.world import TABLE_HEIGHT, Placement, TableSpec, build_world_xml, geom_object_ids
+from ks_cli.transforms import yaw_quat_wxyz
 
 DEFAULT_OBJECTS = ("egg", "egg_tray", "ketchup", "plate", "grape", "bowl", "cube", "cylinder", "sphere")
 
@@ -87,9 +88,6 @@ class RenderedScene:
     intrinsics: Intrinsics = field(default_factory=Intrinsics)
 
 
-def _yaw_quat(a: float) -> np.ndarray:
-    return np.array([np.cos(a / 2), 0.0, 0.0, np.sin(a / 2)])
-
 
 def random_scene(rng: np.random.Generator, config: SceneConfig = SceneConfig()) -> tuple[list[Placement], np.ndarray]:
     """Random placements (resting on the table, random yaw) and a jittered camera pose (4 x 4)."""
@@ -111,7 +109,7 @@ def random_scene(rng: np.random.Generator, config: SceneConfig = SceneConfig()) 
         counts[spec.name] = c + 1
         name = spec.name if c == 0 else f"{spec.name}_{c}"
         placements.append(Placement(name, spec, (xy[0], xy[1], config.table.height + spec.half_height),
-                                    _yaw_quat(rng.uniform(-np.pi, np.pi)), free=False))
+                                    yaw_quat_wxyz(rng.uniform(-np.pi, np.pi)), free=False))
     eye = np.asarray(config.eye) + rng.normal(0.0, config.eye_jitter, 3)
     target = np.asarray(config.target) + rng.normal(0.0, config.target_jitter, 3)
     return placements, look_at(eye, target)
