@@ -4,15 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from ks_cli.control.ik import (
-    axis_angle_mat,
-    dls_step,
-    mat_to_quat,
-    quat_to_mat,
-    rotation_error,
-    slerp_quat,
-    solve_ik,
-)
+from ks_cli.control.ik import dls_step, rotation_error, slerp_quat, solve_ik
+from ks_cli.transforms import matrix_from_axis_angle as axis_angle_mat
+from ks_cli.transforms import matrix_from_quat_wxyz as quat_to_mat
+from ks_cli.transforms import quat_wxyz_from_matrix as mat_to_quat
 
 
 def _planar(q, lengths=(0.4, 0.3, 0.2)):

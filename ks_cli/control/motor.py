@@ -34,7 +34,7 @@ import numpy as np
 from ks_cli.config import HandConfig
 from ks_cli.control.kinematics import FINGERS, fingertip_frames, fingertip_jacobian, hand_geometry
 from ks_cli.errors import KsError
-from ks_cli.transforms import quat_wxyz_from_matrix
+from ks_cli.transforms import matrix_from_rotation_vector, quat_wxyz_from_matrix
 
 
 @dataclass(frozen=True)
@@ -237,18 +237,9 @@ def _place_obstacles(frames: np.ndarray, rng: np.random.Generator, data: Any,
         R = frames[f, :3, :3]
         ax = rng.normal(size=2)
         tilt = rng.uniform(0, tilt_max) * ax / (np.linalg.norm(ax) + 1e-12)
-        Rt = R @ _rot(np.array([tilt[0], tilt[1], 0.0]))
+        Rt = R @ matrix_from_rotation_vector(np.array([tilt[0], tilt[1], 0.0]))
         data.mocap_pos[mocap[f]] = frames[f, :3, 3] + Rt[:, 2] * (half[2] + 0.0005)
         data.mocap_quat[mocap[f]] = quat_wxyz_from_matrix(Rt)
-
-
-def _rot(rv: np.ndarray) -> np.ndarray:
-    a = float(np.linalg.norm(rv))
-    if a < 1e-12:
-        return np.eye(3)
-    k = rv / a
-    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + np.sin(a) * K + (1 - np.cos(a)) * (K @ K)
 
 
 

@@ -35,7 +35,7 @@ from ks_cli.control.grasp import (
     squeeze_for_wrench,
     to_contact_frames,
 )
-from ks_cli.control.ik import axis_angle_mat, dls_step, mat_to_quat, pose_error, quat_to_mat, slerp_quat
+from ks_cli.control.ik import dls_step, pose_error, slerp_quat
 from ks_cli.control.mapping import (
     FINGER_ORDER,
     GraspMapping,
@@ -48,6 +48,7 @@ from ks_cli.control.mapping import (
 from ks_cli.errors import KsError
 from ks_cli.sim import tasks as T
 from ks_cli.sim.task_config import TaskConfig
+from ks_cli.transforms import matrix_from_axis_angle, matrix_from_quat_wxyz, quat_wxyz_from_matrix
 
 MIN_JERK_EPS = 1e-9
 
@@ -216,11 +217,11 @@ class _Move:
     def at(self, t: float) -> tuple[np.ndarray, np.ndarray, float]:
         u = t / max(self.duration, MIN_JERK_EPS)
         s = min_jerk(u)
-        R = quat_to_mat(slerp_quat(self.q0, self.q1, s))
+        R = matrix_from_quat_wxyz(slerp_quat(self.q0, self.q1, s))
         if self.offset is None:
             return self.p0 + s * (self.p1 - self.p0), R, u
-        c0 = self.p0 + quat_to_mat(self.q0) @ self.offset
-        c1 = self.p1 + quat_to_mat(self.q1) @ self.offset
+        c0 = self.p0 + matrix_from_quat_wxyz(self.q0) @ self.offset
+        c1 = self.p1 + matrix_from_quat_wxyz(self.q1) @ self.offset
         return c0 + s * (c1 - c0) - R @ self.offset, R, u
 
 
@@ -399,10 +400,10 @@ class Episode:
             raise _Fail(f"perception did not find the {want} (found {labels or 'no objects'})")
         if t is None:
             raise _Fail(f"perception did not find the {tgt} (found {labels or 'no objects'})")
-        Ro = quat_to_mat(np.asarray(o.orientation_wxyz))
+        Ro = matrix_from_quat_wxyz(np.asarray(o.orientation_wxyz))
         ext = np.asarray(o.extent, dtype=float)
         long_axis = Ro[:, int(np.argmax(ext))]
-        Rt = quat_to_mat(np.asarray(t.orientation_wxyz))
+        Rt = matrix_from_quat_wxyz(np.asarray(t.orientation_wxyz))
         t_ext = np.asarray(t.extent, dtype=float)
         t_major = Rt[:, int(np.argmax(t_ext[:2]))] if t_ext.size >= 2 else Rt[:, 0]
         t_yaw = float(np.arctan2(t_major[1], t_major[0]))
@@ -537,7 +538,7 @@ class Episode:
                 w_ax = np.cross(np.array([0.0, 0.0, 1.0]), su * u_w0)
                 tilts = [(None, 0.0)] + [(ax, a) for ax in (su * u_w0, w_ax) for a in np.deg2rad([-15, 15, -30, 30])]
                 for ax, a in tilts:
-                    R = R0 if ax is None else axis_angle_mat(ax, a) @ R0
+                    R = R0 if ax is None else matrix_from_axis_angle(ax, a) @ R0
                     self.R_grasp = R
                     clear = self._table_clearance(obj, postures)
                     raise_ = max(0.0, cfg.grasp.table_clearance - clear)
@@ -592,7 +593,7 @@ class Episode:
         off = self.R_grasp.T @ (self.obj_est - self.p_grasp)
         q = self.q_grasp
         for ang in np.deg2rad(np.linspace(0.0, self.cfg.manipulation.rotate_deg, 5)):
-            R = axis_angle_mat(self.n_w, ang) @ self.R_grasp
+            R = matrix_from_axis_angle(self.n_w, ang) @ self.R_grasp
             q = self._ik_to(c - R @ off, R, q)
 
     def _table_clearance(self, obj: np.ndarray, postures: list[np.ndarray]) -> float:
@@ -633,7 +634,7 @@ class Episode:
         table = self.layout.object_pos[2] - self.spec.half_height
         if cfg.task == "egg":
             yaw_goal = self._egg_yaw_goal()
-            Rz_align = axis_angle_mat([0, 0, 1], yaw_goal)
+            Rz_align = matrix_from_axis_angle([0, 0, 1], yaw_goal)
         else:
             Rz_align = np.eye(3)
         carry_obj = np.array([self.place_xy[0], self.place_xy[1], table + mo.carry_height])
@@ -647,7 +648,7 @@ class Episode:
         # manipulate
         p_m, R_m = p_carry, R_carry
         if cfg.task == "egg":
-            Rz = axis_angle_mat([0, 0, 1], -np.deg2rad(cfg.manipulation.rotate_deg))
+            Rz = matrix_from_axis_angle([0, 0, 1], -np.deg2rad(cfg.manipulation.rotate_deg))
             R_m = Rz @ R_carry
             p_m = carry_obj - R_m @ self.obj_in_palm_est
             self._move("manipulate", p_carry, R_carry, p_m, R_m, held=True, tau=(ref.tau_grasp, ref.tau_manip),
@@ -717,7 +718,7 @@ class Episode:
         cfg = self.cfg
         axis = self.R_grasp @ np.array([0.0, 0.0, 1.0])       # palm normal (horizontal)
         ang = np.deg2rad(cfg.manipulation.rotate_deg)
-        Rz = axis_angle_mat(axis, ang)
+        Rz = matrix_from_axis_angle(axis, ang)
         p_inv, R_inv = _rotate_about(p_carry, self.R_grasp, carry_obj, Rz)
         self._move("manipulate", p_carry, self.R_grasp, p_inv, R_inv, held=True, duration=1.5)
         self._squeeze_pour(p_inv, R_inv)
@@ -754,7 +755,7 @@ class Episode:
         ang = float(np.arccos(np.clip((np.trace(np.asarray(R0).T @ np.asarray(R1)) - 1) / 2, -1, 1)))
         dur = duration if duration is not None else max(1.875 * dist / speed, 1.875 * ang / 1.5, 0.3)
         off = getattr(self, "obj_in_palm_est", None) if held else None
-        mv = _Move(np.asarray(p0, float), mat_to_quat(R0), np.asarray(p1, float), mat_to_quat(R1), dur, off)
+        mv = _Move(np.asarray(p0, float), quat_wxyz_from_matrix(R0), np.asarray(p1, float), quat_wxyz_from_matrix(R1), dur, off)
         t0 = self.data.time
         while True:
             t = self.data.time - t0

@@ -35,6 +35,7 @@ import numpy as np
 from ks_cli.sim.objects import CATALOGUE, ObjectSpec, tray_chamber_centres
 from ks_cli.sim.task_config import TaskConfig
 from ks_cli.sim.world import TABLE_HEIGHT, Placement
+from ks_cli.transforms import yaw_quat_wxyz
 
 PHASES = ("perceive", "approach", "descend", "grasp", "lift", "carry", "manipulate", "place", "release",
           "retreat", "done")
@@ -42,10 +43,6 @@ PHASES = ("perceive", "approach", "descend", "grasp", "lift", "carry", "manipula
 #: Grasp style per task: "top" (palm down) or "side" (palm facing sideways).
 GRASP_STYLE = {"egg": "top", "grape": "top", "ketchup": "side"}
 
-
-def yaw_quat(yaw: float) -> np.ndarray:
-    """Quaternion (w, x, y, z) of a rotation by ``yaw`` (rad) about the world z axis."""
-    return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
 
 
 def object_spec(cfg: TaskConfig, mass: float | None = None, friction: float | None = None) -> ObjectSpec:
@@ -124,11 +121,11 @@ def scene_placements(cfg: TaskConfig, layout: SceneLayout, object_body_xml: str 
     """Placements of the task's object (free) and receptacle (fixed to the table)."""
     spec = object_spec(cfg, layout.mass, layout.friction)
     if object_body_xml is None and spec.shape in ("ellipsoid", "sphere"):
-        object_body_xml = _round_object_xml(cfg.object.kind, spec, layout.object_pos, yaw_quat(layout.object_yaw))
+        object_body_xml = _round_object_xml(cfg.object.kind, spec, layout.object_pos, yaw_quat_wxyz(layout.object_yaw))
     return [
-        Placement(cfg.object.kind, spec, layout.object_pos, yaw_quat(layout.object_yaw), free=True,
+        Placement(cfg.object.kind, spec, layout.object_pos, yaw_quat_wxyz(layout.object_yaw), free=True,
                   body_xml=object_body_xml),
-        Placement(cfg.target.kind, CATALOGUE[cfg.target.kind], layout.target_pos, yaw_quat(layout.target_yaw),
+        Placement(cfg.target.kind, CATALOGUE[cfg.target.kind], layout.target_pos, yaw_quat_wxyz(layout.target_yaw),
                   free=False),
     ]
 
@@ -214,7 +211,7 @@ class KetchupMechanism:
         from ks_cli.sim.mechanics import ketchup_body_xml
 
         spec = object_spec(cfg, layout.mass, layout.friction)
-        self.body_xml = ketchup_body_xml(spec, cfg.object.kind, layout.object_pos, yaw_quat(layout.object_yaw))
+        self.body_xml = ketchup_body_xml(spec, cfg.object.kind, layout.object_pos, yaw_quat_wxyz(layout.object_yaw))
         self.name = cfg.object.kind
         self.squeeze_force_target = float(cfg.grasp.force_max)
         self.pour = None
