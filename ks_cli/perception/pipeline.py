@@ -272,7 +272,8 @@ def perceive(
         vp = np.zeros(3) if viewpoint is None else np.asarray(viewpoint, dtype=float)
     timings["crop"] = time.perf_counter() - t0
     if len(pts) < 3:
-        raise KsError(f"only {len(pts)} points left after the crop box; widen --crop-box")
+        where = " after the crop box; widen --crop-box" if params.crop_box is not None else " (a plane needs at least 3)"
+        raise KsError(f"only {len(pts)} valid points{where}")
 
     t = time.perf_counter()
     cloud = voxel_down_sample(pts, params.voxel_size)
