@@ -35,6 +35,7 @@ _COMMAND_MODULES = (
     "ks_cli.commands.fit",
     "ks_cli.commands.evaluate",
     "ks_cli.commands.perception",
+    "ks_cli.commands.motor",
     "ks_cli.commands.run_task",
 )
 

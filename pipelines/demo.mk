@@ -6,7 +6,7 @@ OUT ?= build/demo
 SAMPLE := sample_data
 
 .PHONY: all
-all: $(OUT)/demos.h5 $(OUT)/model.h5 $(OUT)/kernels.h5 $(OUT)/fig4.png $(OUT)/classifier.h5 $(OUT)/scene.h5 $(OUT)/run_egg.h5
+all: $(OUT)/demos.h5 $(OUT)/model.h5 $(OUT)/kernels.h5 $(OUT)/fig4.png $(OUT)/classifier.h5 $(OUT)/scene.h5 $(OUT)/motor.h5 $(OUT)/run_egg.h5
 	@echo "demo artifacts in $(OUT)/:"; ls -1 $(OUT)
 
 $(OUT):
@@ -40,7 +40,11 @@ $(OUT)/scene.h5: $(SAMPLE)/clouds/scene_000.pcd $(SAMPLE)/clouds/scene_000_extri
 # Each task from the sample data: ingest -> fit (model.h5), train-svm (classifier.h5) -> run-task.
 # run-task prints the metrics; a failed task exits 1 and its run file is removed so that the next
 # make runs it again.
-TASK_INPUTS := $(OUT)/model.h5 $(OUT)/classifier.h5 pipelines/hand.toml
+TASK_INPUTS := $(OUT)/model.h5 $(OUT)/classifier.h5 $(OUT)/motor.h5 pipelines/hand.toml
+
+# Motor model (issue 5): simulated calibration -> tactile-force-to-current network (about 3 s).
+$(OUT)/motor.h5: pipelines/hand.toml | $(OUT)
+	$(KS) calibrate-motor --hand pipelines/hand.toml --samples 400 --seed 0 --out $@ --force
 .PHONY: task-egg task-ketchup task-grape
 task-egg: $(OUT)/run_egg.h5
 task-ketchup: $(OUT)/run_ketchup.h5
@@ -52,8 +56,8 @@ task-grape: $(OUT)/run_grape.h5
 $(OUT)/model4.h5: $(OUT)/demos.h5 pipelines/hand.toml
 	$(KS) fit $< --hand pipelines/hand.toml --n-synergies 4 --nominal config --components auto --points 100 --seed 0 --out $@ --force
 
-$(OUT)/run_grape.h5: $(OUT)/model4.h5 $(OUT)/classifier.h5 pipelines/hand.toml pipelines/grape.toml
-	$(KS) run-task grape --model $(OUT)/model4.h5 --classifier $(OUT)/classifier.h5 --seed 0 --out $@ --png $(OUT)/run_grape.png --force || (rm -f $@; exit 1)
+$(OUT)/run_grape.h5: $(OUT)/model4.h5 $(OUT)/classifier.h5 $(OUT)/motor.h5 pipelines/hand.toml pipelines/grape.toml
+	$(KS) run-task grape --model $(OUT)/model4.h5 --classifier $(OUT)/classifier.h5 --motor-model $(OUT)/motor.h5 --seed 0 --out $@ --png $(OUT)/run_grape.png --force || (rm -f $@; exit 1)
 
 $(OUT)/run_%.h5: $(TASK_INPUTS) pipelines/%.toml
-	$(KS) run-task $* --model $(OUT)/model.h5 --classifier $(OUT)/classifier.h5 --seed 0 --out $@ --png $(OUT)/run_$*.png --force || (rm -f $@; exit 1)
+	$(KS) run-task $* --model $(OUT)/model.h5 --classifier $(OUT)/classifier.h5 --motor-model $(OUT)/motor.h5 --seed 0 --out $@ --png $(OUT)/run_$*.png --force || (rm -f $@; exit 1)

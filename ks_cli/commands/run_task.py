@@ -59,6 +59,32 @@ def _train_from_sample(train_dir: Path, seed: int, quiet: bool, n_synergies: int
     return model, clf
 
 
+def _train_motor(train_dir: Path, seed: int, quiet: bool, hand_config: Path | None) -> Path:
+    """``--train`` without ``--motor-model``: calibrate motor.h5 (seeded) into ``train_dir`` with
+    ``ks calibrate-motor``, reused when present."""
+    from ks_cli.cli import main
+
+    train_dir.mkdir(parents=True, exist_ok=True)
+    target = train_dir / "motor.h5"
+    if target.exists():
+        return target
+    argv = ["calibrate-motor", "--out", str(target), "--seed", str(seed), "--force"]
+    if hand_config is not None:
+        argv += ["--hand", str(hand_config)]
+    if quiet:
+        argv.append("--json")   # no table on stderr; the JSON goes to the redirected stdout
+    else:
+        console.print("[bold]--train[/bold]: ks calibrate-motor ...")
+    import contextlib
+    import io
+
+    with contextlib.redirect_stdout(io.StringIO()):   # keep stdout clean for --json
+        code = main(argv)
+    if code != 0:
+        raise KsError(f"--train step 'ks calibrate-motor' failed with exit code {code}", target)
+    return target
+
+
 def _summary_table(title: str, rows: list[tuple[str, str]]) -> None:
     from rich.table import Table
 
@@ -83,8 +109,12 @@ def run_task(
     model: Optional[Path] = typer.Option(None, "--model", help="Synergy model (model.h5 from `ks fit`)."),
     classifier: Optional[Path] = typer.Option(None, "--classifier", help="Object classifier (classifier.h5 from "
                                                                           "`ks train-svm`)."),
-    train: bool = typer.Option(False, "--train", help="Build model.h5 and classifier.h5 from the shipped sample data "
-                                                      "first (in --train-dir; reused when present)."),
+    motor_model: Optional[Path] = typer.Option(None, "--motor-model", help="Motor model (motor.h5 from `ks "
+                                                                           "calibrate-motor`): after the episode, map "
+                                                                           "the tactile forces to motor currents (A)."),
+    train: bool = typer.Option(False, "--train", help="Build model.h5 and classifier.h5 (and motor.h5 unless "
+                                                      "--motor-model is given) from the shipped sample data first (in "
+                                                      "--train-dir; reused when present)."),
     train_dir: Path = typer.Option(Path("build/train"), "--train-dir", help="Folder of the --train artifacts. "
                                                                             "Default: build/train."),
     config: Optional[Path] = typer.Option(None, "--config", help="Task config TOML (default pipelines/TASK.toml)."),
@@ -126,6 +156,8 @@ def run_task(
     hand = load_hand(hand_config)
     if train:
         model, classifier = _train_from_sample(train_dir, seed, json_out, TRAIN_SYNERGIES.get(task))
+        if motor_model is None:
+            motor_model = _train_motor(train_dir, seed, json_out, hand_config)
     if model is None:
         raise KsError("--model model.h5 is required (or pass --train to build it from the sample data)")
     use_perception = cfg.perception.enabled and not no_perception
@@ -141,17 +173,24 @@ def run_task(
         from ks_cli.io.classifier import load_classifier
 
         clf = load_classifier(classifier)
+    motor = None
+    if motor_model is not None:
+        from ks_cli.io.motor_model import load_motor_model
+
+        motor = load_motor_model(motor_model, hand)   # KsError naming the file for another hand's joints
     inputs = [input_record(model)] + ([input_record(classifier)] if clf is not None else []) + [input_record(cfg.source)]
+    if motor is not None:
+        inputs.append(input_record(motor_model))
     run_config = {"task_config": cfg.to_dict(), "hand": hand.to_dict(), "tactile": not no_tactile,
                   "perception": use_perception, "trials": trials, "randomize": randomize, "workers": workers,
-                  "stage": "run-task"}
+                  "motor_model": str(motor_model) if motor is not None else None, "stage": "run-task"}
     if trials == 1:
         opts = EpisodeOptions(tactile=not no_tactile, perception=use_perception, randomize=randomize, seed=seed,
                               video_dir=str(video) if video else None)
         if not json_out:
             console.print(f"running [bold]{task}[/bold] ({'tactile regulation' if not no_tactile else 'open loop'}, "
                           f"{'camera perception' if use_perception else 'ground-truth poses'}) ...")
-        res = run_episode(cfg, hand, ref, clf, opts)
+        res = run_episode(cfg, hand, ref, clf, opts, motor_model=motor)
         write_task_run(out, task=task, success=res.success, reason=res.reason, metrics=res.metrics,
                        series=res.series, phase_names=PHASES, config=run_config, inputs=inputs, seed=seed, force=True)
         if png is not None:
@@ -161,7 +200,8 @@ def run_task(
                           title=f"{task}: {res.reason}")
         keys = ("grip_force_mean", "grip_force_peak", "grip_force_p05", "grip_force_p95", "thumb_force_mean",
                 "peak_object_force", "min_friction_margin", "slip_events", "place_error", "poured_g", "broken",
-                "dropped", "sim_time", "real_time_factor")
+                "dropped", "sim_time", "real_time_factor", "motor_current_peak", "motor_current_rms_diff",
+                "motor_model_rmse")
         if json_out:
             print_json({"task": task, "success": res.success, "reason": res.reason, "out": str(out),
                         "metrics": res.metrics, "perception": res.perception})
@@ -178,7 +218,7 @@ def run_task(
         console.print(f"running {trials} {'randomised ' if randomize else ''}trials of [bold]{task}[/bold] on "
                       f"{workers} worker(s) ...")
     out_tr = run_trials(cfg, hand, ref, clf, n=trials, seed=seed, tactile=not no_tactile, perception=use_perception,
-                        randomize=randomize, workers=workers)
+                        randomize=randomize, workers=workers, motor_model=motor)
     summ = out_tr["summary"]
     ok = summ["success_rate"] >= min_success
     write_task_run(out, task=task, success=ok, reason=f"{summ['successes']}/{trials} trials succeeded",

@@ -20,6 +20,9 @@ Layout (all arrays sampled at the logging rate; T samples, J hand joints, k syne
     /series/object_pos         (T, 3)     m
     /series/object_quat        (T, 4)     -     w, x, y, z
     /series/poured             (T,)       g     (ketchup; zeros otherwise)
+    /series/motor_current      (T, J)     A     motor currents the network reads from the tactile
+                                                signal (only with ``--motor-model``)
+    /series/motor_current_analytic (T, J) A     the same from f_c = J_h K_m I (pad-point contact)
     /trials/<metric>           (N,)             per-trial metrics of a --trials run
     /trials/success            (N,)             bool
     /trials/reason             (N,)             str
@@ -40,6 +43,7 @@ KIND = "task_run"
 _UNITS = {
     "t": "s", "arm_q": "rad", "hand_q": "rad", "hand_cmd": "rad", "fingertip_force": "N",
     "force_target": "N", "grip_force": "N", "squeeze": "m", "object_pos": "m", "poured": "g",
+    "motor_current": "A", "motor_current_analytic": "A",
 }
 
 

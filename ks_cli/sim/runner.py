@@ -1123,13 +1123,32 @@ def _mechanics_for(cfg: TaskConfig, layout: T.SceneLayout) -> T.KetchupMechanism
 
 # ------------------------------------------------------------------------------ trials
 def run_episode(cfg: TaskConfig, hand: HandConfig, ref: SynergyReference, classifier: Any = None,
-                options: EpisodeOptions | None = None) -> EpisodeResult:
-    """Build and run one episode."""
-    return Episode(cfg, hand, ref, classifier, options).run()
+                options: EpisodeOptions | None = None, motor_model: tuple[Any, Any] | None = None) -> EpisodeResult:
+    """Build and run one episode.
+
+    With ``motor_model = (ForceToCurrentMLP, MotorParams)`` the logged fingertip readings and hand
+    joint angles are mapped to motor currents *after* the episode (`add_motor_readout`; the control
+    loop and its real-time factor are unaffected).
+    """
+    res = Episode(cfg, hand, ref, classifier, options).run()
+    if motor_model is not None:
+        add_motor_readout(res, hand, *motor_model)
+    return res
 
 
-def _trial(cfg, hand, ref, classifier, options) -> dict[str, Any]:
-    res = run_episode(cfg, hand, ref, classifier, options)
+def add_motor_readout(res: EpisodeResult, hand: HandConfig, mlp: Any, params: Any) -> EpisodeResult:
+    """Add series ``motor_current`` / ``motor_current_analytic`` (T, J) (A) and the motor metrics
+    (`ks_cli.control.motor_readout.motor_readout`) to an episode's result, in place."""
+    from ks_cli.control.motor_readout import motor_readout
+
+    ro = motor_readout(hand, mlp, params, res.series["fingertip_force"], res.series["hand_q"])
+    res.series.update(ro.series())
+    res.metrics.update(ro.metrics)
+    return res
+
+
+def _trial(cfg, hand, ref, classifier, options, motor_model=None) -> dict[str, Any]:
+    res = run_episode(cfg, hand, ref, classifier, options, motor_model)
     out = {k: v for k, v in res.metrics.items() if isinstance(v, (int, float, bool, str, np.floating, np.integer))}
     out["success"] = res.success
     out["reason"] = res.reason
@@ -1138,13 +1157,14 @@ def _trial(cfg, hand, ref, classifier, options) -> dict[str, Any]:
 
 def run_trials(cfg: TaskConfig, hand: HandConfig, ref: SynergyReference, classifier: Any = None, *,
                n: int, seed: int, tactile: bool = True, perception: bool = True, randomize: bool = True,
-               workers: int = 1) -> dict[str, Any]:
-    """N episodes (seeds ``seed + i``) through joblib; returns per-trial metrics and the summary."""
+               workers: int = 1, motor_model: tuple[Any, Any] | None = None) -> dict[str, Any]:
+    """N episodes (seeds ``seed + i``) through joblib; returns per-trial metrics and the summary
+    (``motor_model``: see `run_episode`)."""
     from joblib import Parallel, delayed
 
     opts = [EpisodeOptions(tactile=tactile, perception=perception, randomize=randomize, seed=seed + i,
                            log_rate=20.0) for i in range(n)]
-    rows = Parallel(n_jobs=workers)(delayed(_trial)(cfg, hand, ref, classifier, o) for o in opts)
+    rows = Parallel(n_jobs=workers)(delayed(_trial)(cfg, hand, ref, classifier, o, motor_model) for o in opts)
     keys = sorted({k for r in rows for k in r if k not in ("reason",)})
     trials: dict[str, Any] = {"reason": [r.get("reason", "") for r in rows]}
     for k in keys:
@@ -1158,7 +1178,7 @@ def run_trials(cfg: TaskConfig, hand: HandConfig, ref: SynergyReference, classif
     summary = {"n_trials": n, "successes": succ, "success_rate": succ / n if n else 0.0, "ci95_low": lo,
                "ci95_high": hi, "tactile": tactile, "randomize": randomize}
     for k in ("grip_force_mean", "grip_force_peak", "min_friction_margin", "place_error", "poured_g",
-              "real_time_factor"):
+              "real_time_factor", "motor_current_peak"):
         if k in trials:
             v = trials[k][np.isfinite(trials[k])]
             if v.size:
