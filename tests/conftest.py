@@ -39,3 +39,18 @@ def real_clouds_dir(shared_dir: Path) -> Path:
     if not p.is_dir():
         pytest.skip(f"{p} is absent")
     return p
+
+
+@pytest.fixture(scope="session")
+def model_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A synergy model fitted on the shipped sample demonstrations (ingest -> fit), built once."""
+    from ks_cli.cli import main
+
+    csv = REPO / "sample_data" / "demos" / "csv"
+    if not csv.is_dir():
+        pytest.skip("sample demonstrations are absent")
+    d = tmp_path_factory.mktemp("sample_model")
+    demos, model = d / "demos.h5", d / "model.h5"
+    assert main(["ingest", str(csv), "--out", str(demos)]) == 0
+    assert main(["fit", str(demos), "--out", str(model)]) == 0
+    return model

@@ -27,17 +27,6 @@ def motor_run(tmp_path_factory):
     return out, json.loads(res.stdout)
 
 
-@pytest.fixture(scope="module")
-def model_path(tmp_path_factory, repo_dir):
-    """A synergy model fitted on the shipped sample demonstrations (as in test_task_episode)."""
-    csv = repo_dir / "sample_data" / "demos" / "csv"
-    if not csv.is_dir():
-        pytest.skip("sample demonstrations are absent")
-    d = tmp_path_factory.mktemp("task")
-    demos, model = d / "demos.h5", d / "model.h5"
-    assert main(["ingest", str(csv), "--out", str(demos)]) == 0
-    assert main(["fit", str(demos), "--out", str(model)]) == 0
-    return model
 
 
 def test_calibrate_motor_artifact(motor_run):

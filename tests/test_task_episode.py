@@ -23,19 +23,6 @@ from ks_cli.sim.task_config import load_task_config
 
 
 @pytest.fixture(scope="module")
-def model_path(tmp_path_factory, repo_dir):
-    """A synergy model fitted on the shipped sample demonstrations (ingest -> fit)."""
-    csv = repo_dir / "sample_data" / "demos" / "csv"
-    if not csv.is_dir():
-        pytest.skip("sample demonstrations are absent")
-    d = tmp_path_factory.mktemp("task")
-    demos, model = d / "demos.h5", d / "model.h5"
-    assert main(["ingest", str(csv), "--out", str(demos)]) == 0
-    assert main(["fit", str(demos), "--out", str(model)]) == 0
-    return model
-
-
-@pytest.fixture(scope="module")
 def egg_reference(model_path):
     from ks_cli.io.synergy_model import load_synergy_model
 
