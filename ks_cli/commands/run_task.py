@@ -88,7 +88,8 @@ def _train_motor(train_dir: Path, seed: int, quiet: bool, hand_config: Path | No
 def _summary_table(title: str, rows: list[tuple[str, str]]) -> None:
     from rich.table import Table
 
-    table = Table(title=title)
+    console.print(f"[bold]{title}[/bold]")  # a headline, not a table title: titles wrap to the table width
+    table = Table()
     table.add_column("metric")
     table.add_column("value", justify="right")
     for k, v in rows:
