@@ -11,9 +11,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import tomllib
 
 from ks_cli.errors import KsError
+
+try:  # Python >= 3.11
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10: the same parser as a package
+    import tomli as tomllib  # type: ignore[no-redef]
 
 PIPELINES_DIR = Path(__file__).resolve().parent.parent / "pipelines"
 DEFAULT_HAND = PIPELINES_DIR / "hand.toml"
