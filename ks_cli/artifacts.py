@@ -27,6 +27,9 @@ decoded on read).
 Writes are atomic: the file is written to a temporary file in the same folder, flushed to
 disk, then renamed over the target, so an interrupted write never leaves a half-written
 artifact, and an existing artifact is only replaced with ``force=True``.
+
+Foreign (non-``ks``) HDF5 files such as robomimic logs are read through `open_foreign_hdf5`, a
+lazy, read-only view, so that no other module imports ``h5py``.
 """
 
 from __future__ import annotations
@@ -36,7 +39,8 @@ import hashlib
 import json
 import os
 import tempfile
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -437,3 +441,106 @@ def describe_artifact(path: str | Path) -> dict[str, Any]:
     with _open_checked(p) as fh:
         children = walk(fh)
     return {"path": str(p), "attrs": json.loads(json.dumps(header, default=_json_default)), "children": children}
+
+
+# ----------------------------------------------------------------------------- foreign HDF5 files
+
+HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
+
+
+class ForeignHdf5:
+    """Read-only, lazy view of an open foreign (non-``ks``) HDF5 file; see `open_foreign_hdf5`.
+
+    Every ``name`` is a path from the root (``"data/demo_0/obs/qpos"``; ``"/"`` is the root).
+    Only what is asked for is read: `keys`, `shape` and `ndim` read metadata, `read` reads one
+    dataset. Errors of the HDF5 library on damaged content (``OSError``), missing names
+    (``KeyError``) or the wrong kind of object are not translated: the caller names the part.
+    """
+
+    def __init__(self, fh: Any, path: Path) -> None:
+        self._fh = fh
+        self.path = path
+        self._attrs: dict[str, dict[str, Any]] = {}
+
+    def has(self, name: str) -> bool:
+        """Whether a group or dataset ``name`` exists."""
+        return name in self._fh
+
+    def is_group(self, name: str) -> bool:
+        """Whether ``name`` exists and is a group."""
+        return name in self._fh and isinstance(self._fh[name], _h5py().Group)
+
+    def keys(self, name: str = "/") -> list[str]:
+        """The member names of group ``name``, in the file's order."""
+        return list(self._fh[name].keys())
+
+    def attrs(self, name: str = "/") -> dict[str, Any]:
+        """The attributes of ``name``, decoded as `read_artifact` does (``str``, lists, numbers, arrays)."""
+        if name not in self._attrs:
+            self._attrs[name] = _read_attrs(self._fh[name])
+        return dict(self._attrs[name])
+
+    def _dataset(self, name: str) -> Any:
+        item = self._fh[name]
+        if not hasattr(item, "shape"):
+            raise TypeError(f"'{name}' is a group, not a dataset")
+        return item
+
+    def shape(self, name: str) -> tuple[int, ...]:
+        """The shape of dataset ``name`` (no data read); a group is a `TypeError`."""
+        return tuple(self._dataset(name).shape)
+
+    def ndim(self, name: str) -> int:
+        """The number of dimensions of dataset ``name`` (no data read); a group is a `TypeError`."""
+        return int(self._dataset(name).ndim)
+
+    def read(self, name: str) -> np.ndarray:
+        """The whole of dataset ``name`` (0-d for a scalar)."""
+        return np.asarray(self._fh[name][()])
+
+    def ks_kind(self) -> str | None:
+        """The ``ks_artifact`` kind when the file is in fact a ``ks`` artifact, else None."""
+        if "ks_artifact" not in self._fh.attrs:
+            return None
+        return _decode_str(self._fh.attrs["ks_artifact"])
+
+
+@contextmanager
+def open_foreign_hdf5(path: str | Path) -> Iterator[ForeignHdf5]:
+    """Open a foreign (non-``ks``) HDF5 file read-only, e.g. a robomimic log.
+
+    Parameters
+    ----------
+    path : the file.
+
+    Yields
+    ------
+    ForeignHdf5
+        A lazy view, valid inside the ``with`` block (the file is closed on leaving it).
+
+    Raises
+    ------
+    KsError
+        Naming the file when it is missing, a folder, unreadable, without the HDF5 signature, or
+        refused by the HDF5 library (truncated or damaged).
+    """
+    p = Path(path)
+    if not p.exists():
+        raise KsError("no such file", p)
+    if p.is_dir():
+        raise KsError("is a folder, not an HDF5 file", p)
+    try:
+        with p.open("rb") as fh:
+            magic = fh.read(len(HDF5_SIGNATURE))
+    except OSError as exc:
+        raise KsError(f"cannot read the file ({exc.strerror or exc})", p) from None
+    if magic != HDF5_SIGNATURE:
+        raise KsError("not an HDF5 file (bad signature: truncated or another format)", p)
+    try:
+        h5 = _h5py().File(p, "r")
+    except OSError:
+        raise KsError("not a readable HDF5 file (truncated or damaged)", p) from None
+    try:
+        yield ForeignHdf5(h5, p)
+    finally:
+        h5.close()

@@ -134,3 +134,42 @@ def test_inspect_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None
     assert main(["inspect", str(tmp_path / "nope.h5")]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: ") and "nope.h5" in err and err.count("\n") == 1
+
+
+def test_open_foreign_hdf5_reads_lazily_and_refuses_damaged_files(tmp_path: Path) -> None:
+    p = tmp_path / "rm.hdf5"
+    q = np.arange(12, dtype=float).reshape(4, 3)
+    with h5py.File(p, "w") as fh:
+        data = fh.create_group("data")
+        data.attrs["joint_names"] = json.dumps(["a", "b", "c"])
+        data.attrs["object"] = np.bytes_(b"cube")
+        data.attrs["tags"] = np.array([b"x", b"y"])
+        data.attrs["size"] = np.float64(0.05)
+        fh.create_dataset("data/demo_0/obs/qpos", data=q)
+        # 9 GB of (never written, chunked) images: only read lazily, i.e. never
+        fh.create_dataset("data/demo_0/obs/image", shape=(10_000, 480, 640, 3), dtype=np.uint8, chunks=(1, 480, 640, 3))
+    assert p.stat().st_size < 1_000_000
+    with artifacts.open_foreign_hdf5(p) as h5:
+        assert h5.ks_kind() is None and h5.keys() == ["data"] and h5.keys("data/demo_0/obs") == ["image", "qpos"]
+        assert h5.is_group("data") and not h5.is_group("data/demo_0/obs/qpos") and not h5.is_group("nope")
+        assert h5.has("data/demo_0/obs/qpos") and not h5.has("data/demo_1")
+        assert h5.shape("data/demo_0/obs/image") == (10_000, 480, 640, 3) and h5.ndim("data/demo_0/obs/image") == 4
+        assert np.array_equal(h5.read("data/demo_0/obs/qpos"), q)
+        assert h5.attrs("data") == {"joint_names": '["a", "b", "c"]', "object": "cube", "tags": ["x", "y"],
+                                    "size": 0.05}
+        assert h5.attrs("data/demo_0") == {}
+    with artifacts.open_foreign_hdf5(write_artifact(tmp_path / "s.h5", "scene", {"a": 1})) as h5:
+        assert h5.ks_kind() == "scene"
+    trunc = tmp_path / "trunc.h5"
+    trunc.write_bytes(p.read_bytes()[:1000])
+    with pytest.raises(KsError, match="not a readable HDF5 file \\(truncated or damaged\\)") as exc:
+        with artifacts.open_foreign_hdf5(trunc):
+            pass
+    assert str(trunc) in str(exc.value)
+    (tmp_path / "junk.h5").write_bytes(b"not hdf5")
+    with pytest.raises(KsError, match="junk.h5.*bad signature"):
+        with artifacts.open_foreign_hdf5(tmp_path / "junk.h5"):
+            pass
+    with pytest.raises(KsError, match="no such file"):
+        with artifacts.open_foreign_hdf5(tmp_path / "missing.h5"):
+            pass

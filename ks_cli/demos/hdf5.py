@@ -9,19 +9,21 @@ an ``obs/timestamp`` (or ``obs/t``) dataset in seconds. The joint angles are
 * otherwise every one-column observation, named after its key (matched by name).
 
 Object metadata: attributes ``object``, ``object_size``, ``object_shape`` on ``data/demo_N`` (or
-``data``), else the sidecar ``<stem>.json``. This reader uses h5py directly because these files
-are not ``ks`` artifacts.
+``data``), else the sidecar ``<stem>.json``. These files are not ``ks`` artifacts: they are read
+lazily through `ks_cli.artifacts.open_foreign_hdf5` (only the joint and time observations).
 """
 
 from __future__ import annotations
 
 import json
 import re
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ks_cli.artifacts import open_foreign_hdf5
 from ks_cli.demos.csv import check_time, object_meta, read_sidecar
 from ks_cli.demos.model import Demonstration
 from ks_cli.errors import KsError
@@ -30,12 +32,12 @@ JOINT_KEYS: tuple[str, ...] = ("joint_positions", "joint_pos", "hand_joint_pos",
 TIME_KEYS: tuple[str, ...] = ("timestamp", "t", "time")
 
 
-def _attr_names(obj: Any) -> list[str] | None:
+def _attr_names(attrs: Mapping[str, Any]) -> list[str] | None:
+    """Joint names from decoded attributes ``joint_names`` / ``names`` (JSON, comma list or array)."""
     for key in ("joint_names", "names"):
-        if key in obj.attrs:
-            v = obj.attrs[key]
-            if isinstance(v, (str, bytes)):
-                v = v.decode() if isinstance(v, bytes) else v
+        if key in attrs:
+            v = attrs[key]
+            if isinstance(v, str):
                 try:
                     v = json.loads(v)
                 except json.JSONDecodeError:
@@ -44,13 +46,10 @@ def _attr_names(obj: Any) -> list[str] | None:
     return None
 
 
-def _attrs(obj: Any) -> dict[str, Any]:
-    out = {}
-    for k in ("object", "object_size", "object_shape"):
-        if k in obj.attrs:
-            v = obj.attrs[k]
-            out[k] = v.decode() if isinstance(v, bytes) else (v.tolist() if isinstance(v, np.ndarray) else v)
-    return out
+def _attrs(attrs: Mapping[str, Any]) -> dict[str, Any]:
+    """The object metadata among decoded attributes (arrays as lists)."""
+    return {k: (attrs[k].tolist() if isinstance(attrs[k], np.ndarray) else attrs[k])
+            for k in ("object", "object_size", "object_shape") if k in attrs}
 
 
 def _demo_sort_key(name: str) -> tuple[int, str]:
@@ -59,65 +58,56 @@ def _demo_sort_key(name: str) -> tuple[int, str]:
 
 
 def read_robomimic(path: Path, *, rate: float, obs_key: str | None = None) -> list[Demonstration]:
-    """Read every ``data/demo_*`` of a robomimic HDF5 file (raw joint names and units)."""
-    import h5py
+    """Read every ``data/demo_*`` of a robomimic HDF5 file (raw joint names and units).
 
-    with path.open("rb") as fh:
-        magic = fh.read(8)
-    if magic != b"\x89HDF\r\n\x1a\n":
-        raise KsError("not an HDF5 file (bad signature: truncated or another format)", path)
-    try:
-        fh = h5py.File(path, "r")
-    except OSError:
-        raise KsError("not a readable HDF5 file (truncated or damaged)", path) from None
-    side = read_sidecar(path)
+    Only the joint and time observations are read; other observations (images) are never loaded.
+    """
     demos = []
-    with fh:
-        if "ks_artifact" in fh.attrs:
-            kind = fh.attrs["ks_artifact"]
-            kind = kind.decode() if isinstance(kind, bytes) else str(kind)
+    with open_foreign_hdf5(path) as h5:
+        side = read_sidecar(path)
+        kind = h5.ks_kind()
+        if kind is not None:
             raise KsError(f"is a ks '{kind}' artifact, not a robomimic log to ingest", path)
-        if "data" not in fh or not isinstance(fh["data"], h5py.Group):
-            raise KsError(f"not a robomimic file: no 'data' group (top level has: {', '.join(fh.keys()) or 'nothing'})",
+        if not h5.is_group("data"):
+            raise KsError(f"not a robomimic file: no 'data' group (top level has: {', '.join(h5.keys()) or 'nothing'})",
                           path)
-        data = fh["data"]
-        names = sorted((k for k in data if isinstance(data[k], h5py.Group)), key=_demo_sort_key)
+        names = sorted((k for k in h5.keys("data") if h5.is_group(f"data/{k}")), key=_demo_sort_key)
         if not names:
             raise KsError("robomimic file has no demonstrations under 'data/'", path)
         for name in names:
-            g = data[name]
             where = f"data/{name}"
-            if "obs" not in g or not isinstance(g["obs"], h5py.Group):
+            obs = f"{where}/obs"
+            if not h5.is_group(obs):
                 raise KsError(f"robomimic group '{where}' has no 'obs' group", path)
-            obs = g["obs"]
             try:
-                key = obs_key or next((k for k in JOINT_KEYS if k in obs), None)
+                key = obs_key or next((k for k in JOINT_KEYS if h5.has(f"{obs}/{k}")), None)
                 if key is not None:
-                    if key not in obs:
-                        raise KsError(f"'{where}/obs' has no key '{key}' (has: {', '.join(obs.keys())})", path)
-                    q = np.asarray(obs[key][()], dtype=float)
+                    if not h5.has(f"{obs}/{key}"):
+                        raise KsError(f"'{obs}' has no key '{key}' (has: {', '.join(h5.keys(obs))})", path)
+                    q = np.asarray(h5.read(f"{obs}/{key}"), dtype=float)
                     if q.ndim == 1:
                         q = q[:, None]
                     if q.ndim != 2:
-                        raise KsError(f"'{where}/obs/{key}' has shape {q.shape}, expected (T, J)", path)
-                    joints = _attr_names(obs[key]) or _attr_names(data) or [f"#{i}" for i in range(q.shape[1])]
+                        raise KsError(f"'{obs}/{key}' has shape {q.shape}, expected (T, J)", path)
+                    joints = (_attr_names(h5.attrs(f"{obs}/{key}")) or _attr_names(h5.attrs("data"))
+                              or [f"#{i}" for i in range(q.shape[1])])
                     if len(joints) != q.shape[1]:
-                        raise KsError(f"'{where}/obs/{key}' has {q.shape[1]} columns but {len(joints)} joint names",
+                        raise KsError(f"'{obs}/{key}' has {q.shape[1]} columns but {len(joints)} joint names",
                                       path)
                 else:
-                    cols = [k for k in obs if k not in TIME_KEYS and obs[k].ndim <= 2
-                            and (obs[k].ndim == 1 or obs[k].shape[1] == 1)]
+                    cols = [k for k in h5.keys(obs) if k not in TIME_KEYS and h5.ndim(f"{obs}/{k}") <= 2
+                            and (h5.ndim(f"{obs}/{k}") == 1 or h5.shape(f"{obs}/{k}")[1] == 1)]
                     if not cols:
-                        raise KsError(f"'{where}/obs' has no joint observation (keys: {', '.join(obs.keys())}; "
+                        raise KsError(f"'{obs}' has no joint observation (keys: {', '.join(h5.keys(obs))}; "
                                       f"expected one of {', '.join(JOINT_KEYS)} or one key per joint)", path)
-                    q = np.column_stack([np.asarray(obs[k][()], dtype=float).reshape(-1) for k in cols])
+                    q = np.column_stack([np.asarray(h5.read(f"{obs}/{k}"), dtype=float).reshape(-1) for k in cols])
                     joints = cols
-                tkey = next((k for k in TIME_KEYS if k in obs), None)
-                t = (np.asarray(obs[tkey][()], dtype=float).reshape(-1) if tkey
+                tkey = next((k for k in TIME_KEYS if h5.has(f"{obs}/{k}")), None)
+                t = (np.asarray(h5.read(f"{obs}/{tkey}"), dtype=float).reshape(-1) if tkey
                      else np.arange(q.shape[0], dtype=float) / rate)
                 meta = {**{k: v for k, v in side.items() if k != "demos"},
                         **(side.get("demos", {}).get(name, {}) if isinstance(side.get("demos"), dict) else {}),
-                        **_attrs(data), **_attrs(g)}
+                        **_attrs(h5.attrs("data")), **_attrs(h5.attrs(where))}
             except (OSError, ValueError, TypeError) as exc:
                 raise KsError(f"cannot read '{where}' ({exc})", path) from None
             if t.shape[0] != q.shape[0]:
