@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from ks_cli.learning.evaluation import KernelEvaluation
+from ks_cli.plots import pyplot, save_figure
 
 PREFERRED = ("cube_m", "sphere_m", "cylinder_m")
 
@@ -30,10 +31,7 @@ def plot_kernel_figure(ev: KernelEvaluation, path: str | Path, objects: Sequence
                        n_sigma: float = 2.0) -> Path:
     """Write the figure as PNG: rows = synergies, columns = kernels; per object the held-out GMR (solid)
     and the adapted KMP mean (dashed) with a +/- n_sigma band of the predicted covariance."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     kernels = list(ev.results)
     first = ev.results[kernels[0]]
@@ -66,10 +64,7 @@ def plot_kernel_figure(ev: KernelEvaluation, path: str | Path, objects: Sequence
     fig.legend(handles, labels, loc="lower center", ncol=min(6, len(labels)), fontsize=8, frameon=False)
     fig.suptitle(f"KMP on held-out objects (leave-one-object-out, band = +/-{n_sigma:g} sd)", fontsize=11)
     fig.tight_layout(rect=(0, 0.08, 1, 0.95))
-    out = Path(path)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return save_figure(fig, path)
 
 
 __all__ = ["plot_kernel_figure", "pick_objects"]

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from ks_cli.perception.features import table_basis
+from ks_cli.plots import pyplot, save_figure
 
 _PALETTE = np.array([
     [0.89, 0.10, 0.11], [0.22, 0.49, 0.72], [0.30, 0.69, 0.29], [0.60, 0.31, 0.64], [1.00, 0.50, 0.00],
@@ -46,10 +47,7 @@ def _view_basis(n: np.ndarray) -> np.ndarray:
 
 def plot_scene(result, path: str | Path) -> Path:
     """Top-down view (on the table plane) and side view (height above the table) with boxes and labels."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     n, d = result.table.coefficients[:3], result.table.coefficients[3]
     basis = _view_basis(n)
@@ -81,7 +79,4 @@ def plot_scene(result, path: str | Path) -> Path:
     ax2.set_ylabel("height above table (m)")
     ax2.set_ylim(-0.05, max([0.1] + [o.extent[2] * 1.3 for o in result.objects]))
     fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)

@@ -9,6 +9,8 @@ from typing import Any
 
 import numpy as np
 
+from ks_cli.plots import pyplot, save_figure
+
 FINGER_NAMES = ("thumb", "index", "middle", "ring", "little")
 
 
@@ -38,10 +40,7 @@ def plot_task_run(path: str | Path, series: Mapping[str, np.ndarray], phase_name
     fingers : the grasping fingers (their forces are drawn).
     force_window : (min, max) of the regulation (N), shaded.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     t = np.asarray(series["t"], dtype=float)
     ph = np.asarray(series["phase"]).astype(int)
@@ -86,18 +85,12 @@ def plot_task_run(path: str | Path, series: Mapping[str, np.ndarray], phase_name
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    p = Path(path)
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    return p
+    return save_figure(fig, path)
 
 
 def plot_trials(path: str | Path, trials: Mapping[str, Any], title: str = "") -> Path:
     """Histogram of the per-trial mean grip force, successes and failures apart."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     ok = np.asarray(trials["success"], dtype=bool)
     g = np.asarray(trials.get("grip_force_mean", np.full(ok.shape, np.nan)), dtype=float)
@@ -111,7 +104,4 @@ def plot_trials(path: str | Path, trials: Mapping[str, Any], title: str = "") ->
     if title:
         ax.set_title(title, fontsize=10)
     fig.tight_layout()
-    p = Path(path)
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    return p
+    return save_figure(fig, path)
