@@ -64,6 +64,13 @@ def euclidean_clusters(
             ci, cj = comp[idx[m.row]], comp[m.col]
             merged = _components(n, ci, cj)
             comp = merged[comp]
+    return rank_clusters(comp, min_size, max_size)
+
+
+def rank_clusters(comp: np.ndarray, min_size: int = 1, max_size: int | None = None) -> np.ndarray:
+    """Renumber component ids (N,) as cluster labels 0, 1, ... by decreasing size (ties by lowest
+    point index); components with fewer than ``min_size`` or more than ``max_size`` points get -1."""
+    n = len(comp)
     _, comp, sizes = np.unique(comp, return_inverse=True, return_counts=True)
     valid = sizes >= max(1, int(min_size))
     if max_size is not None and max_size > 0:

@@ -23,6 +23,7 @@ from ks_cli.errors import KsError
 from ks_cli.perception.classifier import UNLABELLED, ClusterClassifier, confusion_matrix
 from ks_cli.perception.clustering import euclidean_clusters
 from ks_cli.perception.features import FEATURE_NAMES, FEATURE_SET, cluster_features
+from ks_cli.perception.grid_clustering import organised_clusters
 from ks_cli.perception.pose import estimate_pose
 from ks_cli.perception.segmentation import (
     Plane,
@@ -329,6 +330,19 @@ def _count_invalid(points: np.ndarray, n_invalid_kept: int, stride: int) -> int:
     return int(total.size - np.count_nonzero(np.isfinite(total)))
 
 
+def _pixel_nodes(grid: tuple[int, int], stride: int, input_index: np.ndarray, cell_of: np.ndarray,
+                 idx: np.ndarray, n_cells: int) -> np.ndarray:
+    """(H', W') node of each pixel of the decimated image for `organised_clusters`: the position in
+    ``idx`` of the pixel's voxel cell, -1 for pixels without a return, cropped or not clustered."""
+    h, w = grid
+    hk, wk = -(-h // stride), -(-w // stride)
+    node_of_cell = np.full(n_cells, -1, dtype=np.int64)
+    node_of_cell[idx] = np.arange(idx.size)
+    out = np.full(hk * wk, -1, dtype=np.int64)
+    out[(input_index // w) // stride * wk + (input_index % w) // stride] = node_of_cell[cell_of]
+    return out.reshape(hk, wk)
+
+
 def perceive(
     points: np.ndarray,
     params: PerceptionParams = PerceptionParams(),
@@ -431,8 +445,13 @@ def perceive(
     timings["filter"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    lab = euclidean_clusters(cloud[idx], params.cluster_tolerance, params.min_cluster_size,
-                             params.max_cluster_size)
+    if grid is not None:  # organised: components over the pixel grid + Eq. 5's merge between them
+        lab = organised_clusters(cloud[idx], _pixel_nodes(grid, int(params.stride), input_index, cell_of, idx,
+                                                          len(cloud)),
+                                 params.cluster_tolerance, params.min_cluster_size, params.max_cluster_size)
+    else:
+        lab = euclidean_clusters(cloud[idx], params.cluster_tolerance, params.min_cluster_size,
+                                 params.max_cluster_size)
     timings["cluster"] = time.perf_counter() - t
     t = time.perf_counter()
     if params.split and lab.size:
