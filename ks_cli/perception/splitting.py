@@ -140,21 +140,24 @@ def split_clusters(
         rows.append(hit)
         cols.append(pos[hit])
     ei, ej = np.concatenate(rows), np.concatenate(cols)
-    A = sparse.coo_matrix((np.ones(ei.size), (ei, ej)), shape=(C, C)).tocsr()
-    A = A + A.T + sparse.identity(C, format="csr")
-    # normals from the moments of each cell and its neighbours
-    n_s, s_s, ss_s = A @ cnt, A @ s, A @ ss
-    mean = s_s / n_s[:, None]
-    cov = [ss_s[:, k] / n_s - mean[:, a] * mean[:, b] for k, (a, b) in enumerate(pairs)]
+    # normals from the moments of each cell and its neighbours: one sparse product of the
+    # symmetric adjacency (with the diagonal) and the (C, 10) moment table
+    diag = np.arange(C)
+    A = sparse.csr_matrix((np.ones(2 * ei.size + C), (np.concatenate([ei, ej, diag]), np.concatenate([ej, ei, diag]))),
+                          shape=(C, C))
+    moments = A @ np.column_stack([cnt, s, ss])
+    n_s = moments[:, 0]
+    mean = moments[:, 1:4] / n_s[:, None]
+    cov = [moments[:, 4 + k] / n_s - mean[:, a] * mean[:, b] for k, (a, b) in enumerate(pairs)]
     normals = smallest_eigenvectors(*cov)
     centroid = s / cnt[:, None]
     flip = np.einsum("ij,ij->i", normals, np.asarray(viewpoint, dtype=float) - centroid) < 0
     normals[flip] *= -1.0
     # LCCP extended convexity: keep convex links and concave ones flatter than the tolerance
-    d = centroid[ei] - centroid[ej]
-    d /= np.maximum(np.linalg.norm(d, axis=1), 1e-12)[:, None]
-    convex = np.einsum("ij,ij->i", normals[ei] - normals[ej], d) >= 0.0
-    cos_nn = np.einsum("ij,ij->i", normals[ei], normals[ej])
+    # (n_i - n_j) . d >= 0 with d the unit vector x_i - x_j: the sign needs no normalisation
+    ni, nj = normals[ei], normals[ej]
+    convex = np.einsum("ij,ij->i", ni - nj, centroid[ei] - centroid[ej]) >= 0.0
+    cos_nn = np.einsum("ij,ij->i", ni, nj)
     keep = convex | (cos_nn >= np.cos(np.radians(concavity_tolerance_deg)))
     # 1. smooth facets: region growing over links whose normals differ by less than the smoothness angle
     smooth = cos_nn >= np.cos(np.radians(smoothness_deg))
@@ -241,7 +244,9 @@ def _merge_contained(seg: np.ndarray, inv: np.ndarray, pts: np.ndarray, ei: np.n
     uv = pts @ np.stack([u, np.cross(n, u)], axis=1)
     height = pts @ n + table[3]
     point_seg = seg[inv]
-    members = {int(k): np.flatnonzero(point_seg == k) for k in np.unique(pairs)}
+    order = np.argsort(point_seg, kind="stable")  # one sort instead of a mask over the points per piece
+    bounds = np.searchsorted(point_seg[order], np.arange(int(seg.max()) + 2))
+    members = {int(k): order[bounds[k]:bounds[k + 1]] for k in np.unique(pairs)}
     top = {k: float(np.percentile(height[m], 95)) for k, m in members.items()}
     hulls = {}
 
