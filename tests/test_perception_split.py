@@ -279,3 +279,43 @@ def test_closed_form_smallest_eigenvectors_equal_eigh():
     np.testing.assert_allclose(np.linalg.norm(v, axis=1), 1.0, atol=1e-12)
     assert np.all(np.abs(np.einsum("ij,ij->i", v, w)) > 1 - 1e-6)
     np.testing.assert_allclose(np.abs(v[:5]), [[0.0, 0.0, 1.0]] * 5, atol=1e-9)
+
+
+def test_train_svm_takes_the_splitting_options_of_perceive(tmp_path, capsys, repo_dir):
+    """The training clusters are made as the run-time ones: train-svm has perceive's splitting
+    options, validated the same way (out of range: exit 2, one line), and records them."""
+    data = repo_dir / "sample_data/clouds/train_dataset.h5"
+    for extra, needle in ((["--split-cell", "0"], "split-cell"), (["--concavity-tolerance", "120"], "concavity-tolerance"),
+                          (["--smoothness", "0"], "smoothness")):
+        code = main(["train-svm", str(data), "--out", str(tmp_path / "c.h5"), *extra])
+        err = capsys.readouterr().err
+        assert code == 2, err
+        assert needle in err and "Traceback" not in err
+    import typer
+
+    from ks_cli.cli import app
+
+    opts = {name: {o for p in typer.main.get_command(app).commands[name].params
+                   for o in [*getattr(p, "opts", []), *getattr(p, "secondary_opts", [])]}
+            for name in ("train-svm", "perceive")}
+    for opt in ("--split", "--no-split", "--split-cell", "--concavity-tolerance", "--smoothness"):
+        assert opt in opts["train-svm"] and opt in opts["perceive"], opt
+    # the options reach the pipeline that makes the training clusters
+    import ks_cli.perception.pipeline as pipeline
+
+    seen = {}
+
+    def capture(scenes, params, progress=None):
+        seen["params"] = params
+        return np.zeros((0, 1)), [], []
+
+    monkeypatch = pytest.MonkeyPatch()
+    monkeypatch.setattr(pipeline, "training_samples", capture)
+    try:
+        code = main(["train-svm", str(data), "--out", str(tmp_path / "c.h5"), "--no-split", "--split-cell", "0.02",
+                     "--smoothness", "20", "--concavity-tolerance", "5"])
+    finally:
+        monkeypatch.undo()
+    assert code == 2 and "no training clusters" in capsys.readouterr().err
+    p = seen["params"]
+    assert (p.split, p.split_cell, p.smoothness_deg, p.concavity_tolerance_deg) == (False, 0.02, 20.0, 5.0)

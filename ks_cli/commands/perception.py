@@ -49,6 +49,14 @@ _TOL = typer.Option(0.012, "--cluster-tolerance", help="Euclidean clustering rad
 _MIN_CL = typer.Option(15, "--min-cluster-size", help="Minimum points per cluster (Eq. 5's M_np).", min=1)
 _MAX_CL = typer.Option(50000, "--max-cluster-size", help="Maximum points per cluster (larger ones are dropped).", min=1)
 
+_SPLIT = typer.Option(True, "--split/--no-split", help="Split touching and stacked objects at concave creases "
+                      "(LCCP-style convexity merging of patches) after the Euclidean clustering.")
+_SPLIT_CELL = typer.Option(0.01, "--split-cell", min=0.001, max=0.2, help="Metres: patch size of the splitting.")
+_CONCAVITY = typer.Option(10.0, "--concavity-tolerance", min=0.0, max=89.9,
+                          help="Degrees: concave links between patches flatter than this are not cuts.")
+_SMOOTH = typer.Option(13.0, "--smoothness", min=0.1, max=89.9, help="Degrees: neighbouring patches whose normals "
+                       "differ by less than this form one smooth facet before the convexity merge.")
+
 
 def _floats(text: str, n: int, flag: str) -> tuple[float, ...]:
     try:
@@ -202,6 +210,8 @@ def train_svm_cmd(
     plane_min_fraction: float = _MIN_FRAC, up: str = _UP, table_max_tilt: float = _TILT,
     max_height: float = _MAX_H, hull: bool = _HULL, cluster_tolerance: float = _TOL,
     min_cluster_size: int = _MIN_CL, max_cluster_size: int = _MAX_CL,
+    split: bool = _SPLIT, split_cell: float = _SPLIT_CELL, concavity_tolerance: float = _CONCAVITY,
+    smoothness: float = _SMOOTH,
 ) -> None:
     """Train the RBF-SVM object classifier (C, gamma by stratified cross-validation).
 
@@ -209,6 +219,8 @@ def train_svm_cmd(
     below); each cluster that is mostly one ground-truth object becomes a training sample.
     Prints the cross-validated accuracy and confusion matrix; stores the model as parameters.
     """
+    from dataclasses import replace
+
     from ks_cli.artifacts import check_output, input_record
     from ks_cli.io.classifier import save_classifier
     from ks_cli.perception.classifier import ClusterClassifier
@@ -221,6 +233,9 @@ def train_svm_cmd(
     params = _params(voxel_size, crop_box, plane_threshold, plane_iterations, ransac_sample, max_planes,
                      plane_stop_fraction, plane_min_extent, plane_min_fraction, up, table_max_tilt, max_height,
                      hull, cluster_tolerance, min_cluster_size, max_cluster_size, seed, extrinsic_given=True)
+    # the training clusters are made as the run-time ones: the same splitting
+    params = replace(params, split=split, split_cell=split_cell, concavity_tolerance_deg=concavity_tolerance,
+                     smoothness_deg=smoothness)
     if not dataset.exists():
         raise KsError("no such dataset file or folder", dataset)
     if dataset.is_dir():
@@ -303,16 +318,8 @@ def perceive_cmd(
     objects: str = typer.Option("on-support", "--objects", metavar="on-support|all",
                                 help="'on-support': the clusters standing on the table; 'all': every cluster left "
                                 "after the planes are peeled (PCL's cluster-extraction tutorial)."),
-    split: bool = typer.Option(True, "--split/--no-split", help="Split touching and stacked objects at concave "
-                               "creases (LCCP-style convexity merging of patches) after the Euclidean clustering."),
-    split_cell: float = typer.Option(0.01, "--split-cell", min=0.001, max=0.2,
-                                     help="Metres: patch size of the splitting."),
-    concavity_tolerance: float = typer.Option(10.0, "--concavity-tolerance", min=0.0, max=89.9,
-                                              help="Degrees: concave links between patches flatter than this are "
-                                              "not cuts."),
-    smoothness: float = typer.Option(13.0, "--smoothness", min=0.1, max=89.9,
-                                     help="Degrees: neighbouring patches whose normals differ by less than this "
-                                     "form one smooth facet before the convexity merge."),
+    split: bool = _SPLIT, split_cell: float = _SPLIT_CELL, concavity_tolerance: float = _CONCAVITY,
+    smoothness: float = _SMOOTH,
     stride: int = typer.Option(2, "--stride", min=1, max=16, help="Organised clouds (640 x 480 PCD, (H, W, 3) "
                                ".npy, depth images) only: keep every N-th pixel per image axis before the voxel "
                                "grid (1 = all)."),
