@@ -37,10 +37,12 @@ _OFFSETS = np.array([(dx, dy, dz) for dx in (-1, 0, 1) for dy in (-1, 0, 1) for 
                      if (dx, dy, dz) > (0, 0, 0)], dtype=np.int64)
 
 
-def _cells(points: np.ndarray, labels: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[int], np.ndarray]:
+def _cells(points: np.ndarray, labels: np.ndarray, cell: float,
+           shift: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[int], np.ndarray]:
     """Cell of each point (inverse (M,)), cell integer coordinates (C, 3) shifted to start at 1,
-    the cluster of each cell (C,), and the padded grid dimensions."""
-    ijk = np.floor(points / cell).astype(np.int64)
+    the cluster of each cell (C,), and the padded grid dimensions. ``shift`` (M,) m moves each
+    point's grid by that much along (1, 1, 1) (the grid, not the point)."""
+    ijk = np.floor((points if shift is None else points + shift[:, None]) / cell).astype(np.int64)
     ijk -= ijk.min(axis=0) - 1  # a free layer on each side: neighbour offsets never wrap
     dims = [int(ijk[:, k].max()) + 2 for k in range(3)]
     key = ((labels * dims[0] + ijk[:, 0]) * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
@@ -94,6 +96,7 @@ def split_clusters(
     convex_fraction: float = 0.5,
     min_size: int = 15,
     table: np.ndarray | None = None,
+    grid_shift: np.ndarray | None = None,
 ) -> np.ndarray:
     """Split each Euclidean cluster at concave creases (module docstring).
 
@@ -112,6 +115,8 @@ def split_clusters(
     table : (4,) the support plane (unit normal up); when given, a piece lying inside the
         footprint of a neighbouring piece and not rising above it (the floor of a tray's
         chamber, the inside of a container) is merged back into it (`_merge_contained`).
+    grid_shift : (M,) m, optional: each point's patch grid is moved by this along (1, 1, 1)
+        (`split_clusters_two_grids` runs both grids in one call, as disjoint clusters).
 
     Returns
     -------
@@ -124,7 +129,8 @@ def split_clusters(
     if sel.size == 0:
         return out
     pts, lab = points[sel], labels[sel]
-    inv, cijk, _, dims, ukey = _cells(pts, lab, float(cell))
+    inv, cijk, _, dims, ukey = _cells(pts, lab, float(cell), None if grid_shift is None else
+                                      np.asarray(grid_shift, dtype=np.float64)[sel])
     C = ukey.size
     # cell moments: count, sums, second moments
     cnt = np.bincount(inv, minlength=C).astype(np.float64)
@@ -281,9 +287,16 @@ def split_clusters_two_grids(points: np.ndarray, labels: np.ndarray, viewpoint: 
     grid's segmentation is cut further where the second grid separates it into substantial parts
     (each >= ``min_part`` of the piece and >= ``min_size`` points; the rest of the piece joins its
     largest part). A crease that one grid's patches straddle is usually resolved by the other."""
-    l1 = split_clusters(points, labels, viewpoint, cell=cell, **kw)
-    l2 = split_clusters(np.asarray(points, dtype=np.float64) + 0.5 * cell, labels,
-                        np.asarray(viewpoint, dtype=float) + 0.5 * cell, cell=cell, **kw)
+    points = np.asarray(points, dtype=np.float64)
+    labels = np.asarray(labels, dtype=np.int64)
+    m = len(points)
+    # both grids in one call: the second grid's clusters are disjoint copies (labels + L) whose
+    # patch grid is moved by half a cell; links never cross clusters, so the two do not interact
+    n_lab = int(labels.max()) + 1 if m else 0
+    both = split_clusters(np.concatenate([points, points]),
+                          np.concatenate([labels, np.where(labels >= 0, labels + n_lab, -1)]), viewpoint,
+                          cell=cell, grid_shift=np.r_[np.zeros(m), np.full(m, 0.5 * cell)], **kw)
+    l1, l2 = both[:m], both[m:]
     min_size = int(kw.get("min_size", 15))
     out = l1.copy()
     ok = np.flatnonzero(l1 >= 0)
