@@ -1,11 +1,12 @@
 """Perception benchmark: the library call ``ks_cli.perception.pipeline.perceive`` on real 640 x 480
-frames (PCL milk scene, mOSD test16 and test55 from ../shared/real_clouds/, skipped when absent)
+frames (PCL milk scene, mOSD test0, 13, 39, 16, 45 and 55 from ../shared/real_clouds/, skipped when absent)
 and on a rendered frame, against a plain Open3D pipeline doing the same work, measured
 interleaved in the same run.
 
 For every frame it prints:
 * ``perceive`` on the organised (H, W, 3) array (the camera-rate path: stride 2 in image space,
-  then the voxel grid), per stage, with the splitting step's cost;
+  then the voxel grid), per stage, with the splitting step's cost, cold (a first frame) and in
+  the steady state of a stream (``previous=`` the last frame's result: planes reused while they fit);
 * ``perceive`` on the same points as an unorganised (N, 3) cloud (the path of other inputs);
 * plain Open3D with the same voxel size, clustering radius and RANSAC budget: NaN drop,
   ``voxel_down_sample``, ``segment_plane`` (same inlier distance, same maximum iterations and
@@ -73,7 +74,7 @@ def frames() -> list[tuple[str, np.ndarray, PerceptionParams, np.ndarray | None]
     if REAL.is_dir():
         out.append(("PCL milk scene", real_frame("pcl_milk_cartoon_all_small_clorox.pcd"),
                     PerceptionParams(up=None, crop_box=(-1, -1, 0, 1, 1, 1.2)), None))
-        for n in ("mosd_test16", "mosd_test55"):
+        for n in ("mosd_test0", "mosd_test13", "mosd_test39", "mosd_test16", "mosd_test45", "mosd_test55"):
             out.append((f"mOSD {n[5:]}", real_frame(f"{n}.pcd"), PerceptionParams(up=None), None))
     org, vp = rendered_frame()
     out.append(("rendered scene", org, PerceptionParams(), vp))
@@ -132,14 +133,19 @@ def bench_frame(name, org, params, vp, rounds, full_repeat) -> dict:
     perceive(org, params, **kw)
     plain_open3d(org, params)  # warm-up (thread pools, first-call costs)
     ours, ours_flat, plain, n_plain, cpu_ours, cpu_plain = [], [], [], 0, [], []
+    steady, cpu_steady, prev = [], [], perceive(org, params, **kw)
     for _ in range(rounds):
         c0 = time.process_time()
-        ours.append(perceive(org, params, **kw))
+        ours.append(perceive(org, params, **kw))  # cold: a first frame, nothing reused
         c1 = time.process_time()
         dt, n_plain = plain_open3d(org, params)
         cpu_ours.append(c1 - c0)
         cpu_plain.append(time.process_time() - c1)
         plain.append(dt)
+        c2 = time.process_time()
+        prev = perceive(org, params, previous=prev, **kw)  # steady state: the stream's previous frame given
+        cpu_steady.append(time.process_time() - c2)
+        steady.append(prev)
         ours_flat.append(perceive(flat, params, **kw).timings["total"])
     ref = [full_resolution(org, params, vp if vp is not None else np.zeros(3)) for _ in range(full_repeat)]
     stages = [k for k in ours[0].timings if k != "total"]
@@ -156,6 +162,10 @@ def bench_frame(name, org, params, vp, rounds, full_repeat) -> dict:
         "perceive_s": med, "perceive_fps": 1.0 / med["total"], "stages": stages,
         "perceive_fastest_s": float(min(r.timings["total"] for r in ours)),
         "perceive_cpu_s": float(np.median(cpu_ours)), "plain_open3d_cpu_s": float(np.median(cpu_plain)),
+        "perceive_cpu_fastest_s": float(min(cpu_ours)),
+        "steady_s": {k: float(np.median([r.timings[k] for r in steady])) for k in steady[0].timings},
+        "steady_cpu_s": float(np.median(cpu_steady)), "steady_cpu_fastest_s": float(min(cpu_steady)),
+        "steady_planes_reused": int(steady[-1].n_planes_reused),
         "perceive_unorganised_s": float(np.median(ours_flat)),
         "plain_open3d_s": float(np.median(plain)), "full_resolution_s": float(np.median(ref)),
         "ratio_vs_plain": float(np.median(plain)) / med["total"],
@@ -187,6 +197,14 @@ def main(argv: list[str] | None = None) -> int:
               f"{r['perceive_fastest_s'] * 1e3:.1f} ms = {1.0 / r['perceive_fastest_s']:.1f} fps; process CPU "
               f"{r['perceive_cpu_s'] * 1e3:.1f} ms/frame = {1.0 / r['perceive_cpu_s']:.1f} fps of one core)")
         print("      " + ", ".join(f"{k} {m[k] * 1e3:.1f}" for k in r["stages"]) + " ms")
+        print(f"      process CPU: median {r['perceive_cpu_s'] * 1e3:.1f} ms = {1.0 / r['perceive_cpu_s']:.1f} fps, "
+              f"fastest {r['perceive_cpu_fastest_s'] * 1e3:.1f} ms = {1.0 / r['perceive_cpu_fastest_s']:.1f} fps")
+        st = r["steady_s"]
+        print(f"  perceive, steady state (previous= the last frame, {r['steady_planes_reused']} planes reused) "
+              f"{st['total'] * 1e3:7.1f} ms  {1.0 / st['total']:6.1f} fps; process CPU median "
+              f"{r['steady_cpu_s'] * 1e3:.1f} ms = {1.0 / r['steady_cpu_s']:.1f} fps, fastest "
+              f"{r['steady_cpu_fastest_s'] * 1e3:.1f} ms = {1.0 / r['steady_cpu_fastest_s']:.1f} fps")
+        print("      " + ", ".join(f"{k} {st[k] * 1e3:.1f}" for k in r["stages"]) + " ms")
         print(f"      splitting {m['split'] * 1e3:.1f} ms = {r['split_share']:.0%} of the frame; "
               f"point_labels (full-resolution mask, on request) {r['point_labels_s'] * 1e3:.1f} ms")
         print(f"  perceive, unorganised      {r['perceive_unorganised_s'] * 1e3:7.1f} ms  "

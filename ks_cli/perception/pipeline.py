@@ -197,7 +197,7 @@ class PerceptionResult:
     up: np.ndarray
     up_rule: str = "given"
     n_input_points: int = 0
-    n_dropped_invalid: int = 0
+    _n_dropped_invalid: int | None = None
     n_cropped: int = 0
     timings: dict[str, float] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
@@ -212,6 +212,14 @@ class PerceptionResult:
     @property
     def table(self) -> Plane:
         return self.planes[self.table_index]
+
+    @property
+    def n_dropped_invalid(self) -> int:
+        """NaN/inf input points (of the whole image for an organised cloud, also the pixels the
+        stride skipped: counted on first request, not part of the frame time)."""
+        if self._n_dropped_invalid is None:
+            self._n_dropped_invalid = _count_invalid(self._input)
+        return self._n_dropped_invalid
 
     def point_labels(self) -> np.ndarray:
         """Instance mask (n_input_points,) int64 in input order, NaN points included: k for the
@@ -320,10 +328,8 @@ def _plane_seeds(previous: PerceptionResult | None) -> list[tuple[np.ndarray, fl
     return [(p.coefficients, p.n_inliers / n) for p in previous.planes]
 
 
-def _count_invalid(points: np.ndarray, n_invalid_kept: int, stride: int) -> int:
-    """NaN/inf pixels of the whole organised image (the stride only looked at some)."""
-    if stride <= 1:
-        return n_invalid_kept
+def _count_invalid(points: np.ndarray) -> int:
+    """NaN/inf pixels of a whole organised (H, W, 3) image."""
     arr = np.asarray(points, dtype=np.float64)
     total = arr[:, :, 0] + arr[:, :, 1]
     total += arr[:, :, 2]
@@ -390,8 +396,8 @@ def perceive(
     if n_invalid:
         pts = pts[finite]
         input_index = input_index[finite]
-    if grid is not None:  # pixels skipped by the stride are counted as invalid when NaN
-        n_invalid = _count_invalid(points, n_invalid, int(params.stride))
+    if grid is not None and int(params.stride) > 1:  # the skipped pixels too: counted on request
+        n_invalid = None
     if len(pts) == 0:
         raise KsError("the cloud is empty" if n_input == 0 else f"all {n_input} points are NaN/inf")
     n_cropped = 0
@@ -502,7 +508,7 @@ def perceive(
     warnings = [] if objects else ["no objects found on the supporting plane"]
     return PerceptionResult(planes=planes, table_index=ti, objects=objects, cloud=cloud,
                             cluster_labels=cluster_labels, viewpoint=vp, up=up, up_rule=up_rule, n_input_points=n_input,
-                            n_dropped_invalid=n_invalid, n_cropped=n_cropped, timings=timings, warnings=warnings,
+                            _n_dropped_invalid=n_invalid, n_cropped=n_cropped, timings=timings, warnings=warnings,
                             input_index=input_index, cell_of=cell_of, input_shape=grid,
                             _input=points if grid is not None and int(params.stride) > 1 else None,
                             _link=params.cluster_tolerance, _stride=int(params.stride), n_planes_reused=n_reused)
