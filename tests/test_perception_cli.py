@@ -155,7 +155,8 @@ def test_bad_inputs_exit_2_with_one_line(trained, tmp_path, capsys):
 def test_held_out_scenes_accuracy_and_centroid_error(trained):
     """Held-out simulated scenes (seed 999, never used for training) with noise: accuracy >= 95 % and
     shape-prior corrected centroid error <= 10 mm on unoccluded objects."""
-    from ks_cli.perception.pipeline import PerceptionParams, evaluate_scenes
+    from ks_cli.perception.evaluation import evaluate_scenes
+    from ks_cli.perception.params import PerceptionParams
     from ks_cli.sim.scenes import simulate_scenes
 
     clf = load_classifier(trained[0])

@@ -8,10 +8,12 @@ import pytest
 from ks_cli.errors import KsError
 from ks_cli.perception.classifier import UNKNOWN, ClusterClassifier
 from ks_cli.perception.clustering import euclidean_clusters
+from ks_cli.perception.evaluation import match_clusters
 from ks_cli.perception.features import FEATURE_NAMES, FEATURE_SET, cluster_features, min_area_rectangle
-from ks_cli.perception.pipeline import PerceptionParams, check_rigid, match_clusters, perceive
+from ks_cli.perception.pipeline import PerceptionParams, check_rigid, perceive
 from ks_cli.perception.pose import principal_axes
-from ks_cli.perception.segmentation import fit_plane_lsq, peel_planes, ransac_plane, voxel_down_sample
+from ks_cli.perception.segmentation import fit_plane_lsq, peel_planes, ransac_plane
+from ks_cli.perception.voxel import voxel_down_sample
 from ks_cli.sim.camera import DepthNoise, Intrinsics, look_at
 from ks_cli.sim.objects import ObjectSpec
 from ks_cli.sim.scenes import SceneConfig, render_scene, simulate_scenes
@@ -229,7 +231,7 @@ def test_voxel_grid_equals_reference_including_huge_extents():
 def test_hull_candidates_give_the_same_hull():
     from scipy.spatial import ConvexHull
 
-    from ks_cli.perception.segmentation import _hull_candidates
+    from ks_cli.perception.support import _hull_candidates
 
     rng = np.random.default_rng(8)
     for trial in range(60):

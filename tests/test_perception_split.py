@@ -301,7 +301,7 @@ def test_train_svm_takes_the_splitting_options_of_perceive(tmp_path, capsys, rep
     for opt in ("--split", "--no-split", "--split-cell", "--concavity-tolerance", "--smoothness"):
         assert opt in opts["train-svm"] and opt in opts["perceive"], opt
     # the options reach the pipeline that makes the training clusters
-    import ks_cli.perception.pipeline as pipeline
+    import ks_cli.perception.evaluation as evaluation
 
     seen = {}
 
@@ -310,7 +310,7 @@ def test_train_svm_takes_the_splitting_options_of_perceive(tmp_path, capsys, rep
         return np.zeros((0, 1)), [], []
 
     monkeypatch = pytest.MonkeyPatch()
-    monkeypatch.setattr(pipeline, "training_samples", capture)
+    monkeypatch.setattr(evaluation, "training_samples", capture)
     try:
         code = main(["train-svm", str(data), "--out", str(tmp_path / "c.h5"), "--no-split", "--split-cell", "0.02",
                      "--smoothness", "20", "--concavity-tolerance", "5"])

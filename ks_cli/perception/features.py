@@ -63,7 +63,7 @@ def min_area_rectangle(uv: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     """
     from scipy.spatial import ConvexHull, QhullError
 
-    from ks_cli.perception.segmentation import _hull_candidates
+    from ks_cli.perception.support import _hull_candidates
 
     uv = np.asarray(uv, dtype=float)
     try:
@@ -144,7 +144,7 @@ def mean_fpfh(points: np.ndarray, viewpoint: np.ndarray, normal_radius: float, f
     cost 20 ms alone, ~3 ms with 128 points.
     """
     from ks_cli._o3d import o3d
-    from ks_cli.perception.segmentation import voxel_down_sample
+    from ks_cli.perception.voxel import voxel_down_sample
 
     if fpfh_voxel > 0:
         thin = voxel_down_sample(points, fpfh_voxel)

@@ -28,6 +28,9 @@ from typing import Any
 import numpy as np
 
 from ks_cli.errors import KsError
+from ks_cli.perception.ply import write_cloud_ply as write_cloud_ply  # re-exported
+from ks_cli.perception.ply import write_labelled_ply as write_labelled_ply  # re-exported
+from ks_cli.perception.pointcloud2 import pointcloud2_to_xyz
 from ks_cli.world.camera import Intrinsics, depth_to_points
 
 CLOUD_SUFFIXES = (".pcd", ".ply", ".xyz", ".txt", ".csv", ".npy", ".npz", ".png", ".bag", ".db3", ".mcap")
@@ -250,36 +253,6 @@ def _read_rosbag(path: Path, topic: str | None, frame_index: int) -> CloudInput:
                    shape=(int(msg.height), int(msg.width)))
 
 
-_PF_DTYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
-
-
-def pointcloud2_to_xyz(msg: Any, path: str | Path = "") -> np.ndarray:
-    """(height*width, 3) x, y, z of a ``sensor_msgs/PointCloud2`` message (any field layout)."""
-    fields = {f.name: f for f in msg.fields}
-    if not all(k in fields for k in ("x", "y", "z")):
-        raise KsError(f"PointCloud2 lacks x/y/z fields (has {sorted(fields)})", path)
-    endian = ">" if msg.is_bigendian else "<"
-    names, formats, offsets = [], [], []
-    for k in ("x", "y", "z"):
-        f = fields[k]
-        if f.datatype not in _PF_DTYPES:
-            raise KsError(f"PointCloud2 field {k} has unknown datatype {f.datatype}", path)
-        names.append(k)
-        formats.append(endian + _PF_DTYPES[f.datatype])
-        offsets.append(int(f.offset))
-    dt = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": int(msg.point_step)})
-    n = int(msg.height) * int(msg.width)
-    data = np.frombuffer(bytes(msg.data) if not isinstance(msg.data, np.ndarray) else msg.data.tobytes(), dtype=np.uint8)
-    rows = []
-    for r in range(int(msg.height)):
-        row = data[r * int(msg.row_step): r * int(msg.row_step) + int(msg.width) * int(msg.point_step)]
-        rows.append(np.frombuffer(row.tobytes(), dtype=dt, count=int(msg.width)))
-    arr = np.concatenate(rows) if rows else np.zeros(0, dtype=dt)
-    if arr.size != n:
-        raise KsError(f"PointCloud2 data holds {arr.size} points, expected {n}", path)
-    return np.stack([arr["x"].astype(np.float64), arr["y"].astype(np.float64), arr["z"].astype(np.float64)], axis=1)
-
-
 def read_cloud(path: str | Path, *, intrinsics: str | Path | Intrinsics | None = None,
                depth_scale: float | None = None, topic: str | None = None, frame_index: int = 0) -> CloudInput:
     """Read a cloud in any supported format (module docstring); non-finite points dropped and counted.
@@ -346,51 +319,6 @@ def read_cloud(path: str | Path, *, intrinsics: str | Path | Intrinsics | None =
         scale = depth_scale if depth_scale is not None else (scale_json if scale_json is not None else 1000.0)
         return _depth_cloud(arr.astype(np.float64) / float(scale), p, intrinsics, "a PNG depth image")
     raise KsError(f"unknown cloud format '{suffix}' (expected one of {', '.join(CLOUD_SUFFIXES)} or a rosbag2 folder)", p)
-
-
-def write_cloud_ply(path: str | Path, points: np.ndarray, colors: np.ndarray | None = None) -> None:
-    """Write points (N, 3) with optional colours (N, 3) in [0, 1] as binary PLY (Open3D)."""
-    from ks_cli._o3d import o3d
-
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
-    if colors is not None:
-        pcd.colors = o3d.utility.Vector3dVector(np.asarray(colors, dtype=np.float64))
-    if not o3d.io.write_point_cloud(str(path), pcd, write_ascii=False):
-        raise KsError("could not write the PLY file", path)
-
-
-def write_labelled_ply(path: str | Path, points: np.ndarray, labels: np.ndarray, colors: np.ndarray) -> None:
-    """Write the labelled cloud as binary PLY: the finite input points in input order with
-    ``red, green, blue`` (uchar), ``label`` (int: k-th object, -1 none) and ``index`` (int: the
-    point's position in the input, NaN points counted) per vertex. Written through a temporary
-    file and renamed (atomic)."""
-    import os
-
-    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    ok = np.flatnonzero(np.all(np.isfinite(pts), axis=1))
-    dt = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1"),
-                   ("label", "<i4"), ("index", "<i4")])
-    v = np.empty(ok.size, dtype=dt)
-    for k, c in enumerate("xyz"):
-        v[c] = pts[ok, k]
-    rgb = np.clip(np.round(np.asarray(colors)[ok] * 255), 0, 255).astype(np.uint8)
-    v["red"], v["green"], v["blue"] = rgb[:, 0], rgb[:, 1], rgb[:, 2]
-    v["label"] = np.asarray(labels)[ok]
-    v["index"] = ok
-    header = ("ply\nformat binary_little_endian 1.0\ncomment ks perceive: label = object index (-1 none), "
-              "index = position in the input cloud\n"
-              f"element vertex {ok.size}\nproperty float x\nproperty float y\nproperty float z\n"
-              "property uchar red\nproperty uchar green\nproperty uchar blue\nproperty int label\n"
-              "property int index\nend_header\n")
-    p = Path(path)
-    tmp = p.with_name(p.name + ".tmp")
-    try:
-        with open(tmp, "wb") as f:
-            f.write(header.encode("ascii"))
-            f.write(v.tobytes())
-        os.replace(tmp, p)
-    except OSError as exc:
-        raise KsError(f"could not write the PLY file ({exc})", p) from None
 
 
 def read_label_folder(path: str | Path) -> list[tuple[str, np.ndarray, str]]:

@@ -1,5 +1,6 @@
-"""Tabletop segmentation: crop, voxel grid, RANSAC plane peeling with a least-squares refit, table choice,
-removal of the planes and of everything not standing on the table (paper Section II-B, Algorithm 1 l. 7-9).
+"""Tabletop segmentation: RANSAC plane peeling with a least-squares refit (paper Section II-B,
+Algorithm 1 l. 8); the crop and voxel grid before it are `voxel`, the table choice and the points
+standing on it after it `support`.
 
 All functions are pure: numpy arrays in, numpy arrays out. RANSAC is Open3D's ``segment_plane``,
 seeded through ``open3d.utility.random.seed`` so that a cloud and a seed always give the same
@@ -18,8 +19,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import sparse
-
-from ks_cli.errors import KsError
 
 
 @dataclass(frozen=True)
@@ -52,84 +51,6 @@ class Plane:
     def signed_distance(self, points: np.ndarray) -> np.ndarray:
         """(N,) signed distances of points (N, 3) to the plane (m, positive on the normal's side)."""
         return points @ self.coefficients[:3] + self.coefficients[3]
-
-
-def crop(points: np.ndarray, box: tuple[float, float, float, float, float, float] | None) -> np.ndarray:
-    """Boolean mask (N,) of points inside ``box = (xmin, ymin, zmin, xmax, ymax, zmax)`` (m); all if None."""
-    if box is None:
-        return np.ones(len(points), dtype=bool)
-    keep = np.ones(len(points), dtype=bool)
-    for k in range(3):  # per column: much faster than np.all(..., axis=1) on (N, 3)
-        c = points[:, k]
-        keep &= (c >= box[k]) & (c <= box[k + 3])
-    return keep
-
-
-def voxel_down_sample(points: np.ndarray, voxel: float, return_inverse: bool = False):
-    """Centroid of the points in each occupied cubic cell of side ``voxel`` (m); (M, 3).
-    With ``return_inverse``, also the cell (N,) of each input point (its row of the output).
-
-    The grid is anchored at the origin of the frame (so that translating a cloud by whole cells
-    gives the same cells). ``voxel <= 0`` returns the points unchanged. Cells come out in the
-    order of their (x, y, z) cell index, and each centroid sums its points in input order.
-
-    O(N log N) with one sort: the cell key and the point index are packed into one int64 and
-    sorted (``np.sort``, several times faster than ``np.unique``'s argsort), and the centroids
-    are one sparse-matrix product (scipy), ~10 ms for 307,200 points instead of ~27 ms.
-    """
-    points = np.asarray(points, dtype=np.float64)
-    n = len(points)
-    if voxel <= 0 or n == 0:
-        return (points, np.arange(n)) if return_inverse else points
-    inv = 1.0 / voxel
-    cols = []
-    for k in range(3):  # few large temporaries: fresh pages from the OS cost as much as the arithmetic
-        c = np.multiply(points[:, k], inv)
-        cols.append(np.floor(c, out=c))
-    lo = [float(c.min()) for c in cols]
-    dims = [int(float(c.max()) - low) + 1 for c, low in zip(cols, lo)]
-    n_bits = max(1, (n - 1).bit_length())
-    total = dims[0] * dims[1] * dims[2]
-    if total < 2**53:
-        # key = ((x - x0) * ny + (y - y0)) * nz + (z - z0): integer-valued floats below 2**53, exact
-        key_f = cols[0]
-        key_f -= lo[0]
-        key_f *= dims[1]
-        key_f += cols[1]
-        key_f -= lo[1]
-        key_f *= dims[2]
-        key_f += cols[2]
-        key = np.subtract(key_f, lo[2], out=np.empty(n, dtype=np.int64), casting="unsafe")
-        if total.bit_length() + n_bits <= 63:
-            key <<= n_bits
-            key |= np.arange(n, dtype=np.int64)
-            key.sort()
-            order = key & ((1 << n_bits) - 1)
-            key >>= n_bits
-        else:
-            order = np.argsort(key, kind="stable")
-            key = key[order]
-        first = np.empty(n, dtype=bool)
-        first[0] = True
-        np.not_equal(key[1:], key[:-1], out=first[1:])
-    else:  # a huge extent at a fine grid: sort the cell rows lexicographically
-        order = np.lexsort((cols[2], cols[1], cols[0]))
-        first = np.zeros(n, dtype=bool)
-        first[0] = True
-        for c in cols:
-            cs = c[order]
-            first[1:] |= cs[1:] != cs[:-1]
-    # cell c holds points order[indptr[c]:indptr[c + 1]] (in input order): its sums are one sparse
-    # (cells x points) 0/1 matrix product, added in the same order as a per-cell loop would
-    indptr = np.append(np.flatnonzero(first), n)
-    member = sparse.csr_matrix((np.ones(n), order, indptr), shape=(indptr.size - 1, n))
-    out = member @ points
-    out /= np.diff(indptr)[:, None]
-    if return_inverse:
-        cell_of = np.empty(n, dtype=np.int64)
-        cell_of[order] = np.cumsum(first) - 1
-        return out, cell_of
-    return out
 
 
 def fit_plane_lsq(points: np.ndarray) -> np.ndarray:
@@ -240,7 +161,6 @@ def _grid_components(uv: np.ndarray, cell: float, max_dense_cells: int = 4_000_0
         occupied[i, j] = True
         labels, n = ndimage.label(occupied, structure=np.ones((3, 3), dtype=bool))
         return labels[i, j] - 1, np.bincount(labels.ravel(), minlength=n + 1)[1:]
-    from scipy import sparse
     from scipy.sparse.csgraph import connected_components
 
     width = shape[1] + 2  # a free column on each side: the neighbour offsets never wrap
@@ -408,118 +328,3 @@ def _seeded_plane(points: np.ndarray, seed: tuple[np.ndarray, float], threshold:
     return Plane(refit, inl, refit.copy(), _inplane_extent(points[inl], refit[:3]), seeded=True)
 
 
-def infer_up(dominant: Plane, points: np.ndarray, viewpoint: np.ndarray, threshold: float,
-             max_height: float) -> tuple[np.ndarray, str]:
-    """The up axis of a cloud without an extrinsic: the dominant plane's normal, signed.
-
-    The sign points toward the sensor (``viewpoint``) when it is more than 0.1 m from the plane
-    (a camera looks down on a table), otherwise to the side holding more points between
-    ``threshold`` and ``max_height`` from the plane (objects stand on the table).
-    Returns the unit up vector and which rule decided.
-    """
-    n, d = dominant.coefficients[:3], dominant.coefficients[3]
-    dv = float(np.asarray(viewpoint, dtype=float) @ n + d)
-    if abs(dv) > 0.1:
-        return (n if dv > 0 else -n), "dominant plane normal, toward the sensor"
-    h = points @ n + d
-    above = int(np.count_nonzero((h > threshold) & (h < max_height)))
-    below = int(np.count_nonzero((h < -threshold) & (h > -max_height)))
-    return (n if above >= below else -n), "dominant plane normal, toward the side with more points"
-
-
-def choose_table(planes: list[Plane], points: np.ndarray, up: np.ndarray, max_tilt_deg: float,
-                 min_fraction: float) -> tuple[int, Plane]:
-    """The supporting plane: the highest of the planes whose normal lies within ``max_tilt_deg`` of
-    ``up`` and that hold at least ``min_fraction`` of the points.
-
-    With one such plane it is simply the dominant plane closest to up; when a floor and a
-    table top are both found, the table is the higher one (objects stand on the table, the
-    floor is below it). Returns its index and the plane with its normal turned to ``up``.
-    Raises `KsError` when no plane qualifies.
-    """
-    if not planes:
-        raise KsError("no plane found in the cloud (too few points?)")
-    up = np.asarray(up, dtype=float)
-    cos_tilt = np.cos(np.radians(max_tilt_deg))
-    n_points = len(points)
-    near = [i for i, p in enumerate(planes) if abs(float(p.normal @ up)) >= cos_tilt]
-    if not near:
-        tilts = [float(np.degrees(np.arccos(min(1.0, abs(float(p.normal @ up)))))) for p in planes]
-        raise KsError(f"no supporting plane within {max_tilt_deg:g} deg of the up axis (planes found at "
-                      f"{', '.join(f'{t:.0f}' for t in tilts)} deg); check --extrinsic, --up or --table-max-tilt")
-    ok = [i for i in near if planes[i].n_inliers >= min_fraction * n_points]
-    if not ok:
-        best = max(near, key=lambda i: planes[i].n_inliers)
-        raise KsError(f"no supporting plane: the best plane holds {planes[best].n_inliers} of {n_points} points "
-                      f"(< {min_fraction:.0%}); raise --plane-threshold, lower --plane-min-fraction or crop the cloud")
-
-    def height(i: int) -> float:
-        inl = planes[i].inliers
-        return float(np.median(points[inl[:: max(1, inl.size // 2000)]] @ up))
-
-    idx = max(ok, key=height)
-    p = planes[idx]
-    if float(p.normal @ up) < 0:
-        p = Plane(-p.coefficients, p.inliers, -p.ransac_coefficients, p.extent, p.seeded)
-    return idx, p
-
-
-def _hull_candidates(uv: np.ndarray) -> np.ndarray:
-    """The 2-D points (M, 2) that can be vertices of their convex hull (Akl-Toussaint): points
-    strictly inside the octagon of the extreme points along u, v, u + v and u - v are dropped, so
-    that Qhull sees a few thousand points instead of the table's tens of thousands (same hull).
-    Element-wise on the two coordinate columns (no small matrix products, which a threaded BLAS
-    starts slowly on a busy machine)."""
-    if len(uv) < 64:
-        return uv
-    u, v = np.ascontiguousarray(uv[:, 0]), np.ascontiguousarray(uv[:, 1])
-    s, d = u + v, u - v
-    # counter-clockwise extremes: +u, +(u + v), +v, -(u - v), -u, -(u + v), -v, +(u - v)
-    ext = np.array([u.argmax(), s.argmax(), v.argmax(), d.argmin(), u.argmin(), s.argmin(), v.argmin(), d.argmax()])
-    ext = ext[np.r_[True, ext[1:] != ext[:-1]]]
-    if ext.size > 1 and ext[0] == ext[-1]:
-        ext = ext[:-1]
-    if ext.size < 3:
-        return uv
-    poly = uv[ext]
-    edge = np.roll(poly, -1, axis=0) - poly
-    margin = 1e-9 * (float(np.abs(poly).max()) + 1.0)
-    inside = np.ones(len(uv), dtype=bool)
-    for (ex, ey), (px, py) in zip(edge, poly):
-        # strictly left of every counter-clockwise edge: cross(edge, p - vertex) > margin
-        inside &= ex * v - ey * u > ex * py - ey * px + margin * (abs(ex) + abs(ey))
-    return uv[~inside]
-
-
-def above_table_mask(points: np.ndarray, table: Plane, planes: list[Plane], *, threshold: float,
-                     max_height: float, table_points: np.ndarray | None = None) -> np.ndarray:
-    """(N,) mask of the points that stand on the table.
-
-    Removes every plane's inliers, everything within ``threshold`` of the table or below it,
-    everything higher than ``max_height`` (m) above it, and (when ``table_points`` are given,
-    as PCL's polygonal prism) everything whose projection onto the table falls outside the
-    convex hull of the table's inliers.
-    """
-    keep = np.ones(len(points), dtype=bool)
-    for p in planes:
-        keep[p.inliers] = False
-    h = table.signed_distance(points)
-    keep &= (h > threshold) & (h <= max_height)
-    if table_points is not None and len(table_points) >= 3 and keep.any():
-        from scipy.spatial import ConvexHull, QhullError
-
-        n = table.normal
-        a = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
-        a /= np.linalg.norm(a)
-        b = np.cross(n, a)
-        basis = np.stack([a, b], axis=1)
-        try:
-            hull = ConvexHull(_hull_candidates(table_points @ basis))
-        except QhullError:
-            return keep
-        idx = np.flatnonzero(keep)
-        uv = points[idx] @ basis
-        eq = hull.equations  # (F, 3): normal . uv + offset <= 0 inside
-        inside = np.all(uv @ eq[:, :2].T + eq[:, 2] <= 1e-9, axis=1)
-        keep[idx[~inside]] = False
-    return keep

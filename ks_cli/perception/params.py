@@ -1,0 +1,114 @@
+"""`PerceptionParams`: every parameter of the perception pipeline, validated (out of range: `KsError`)."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any
+
+from ks_cli.errors import KsError
+
+OBJECT_RULES = ("on-support", "all")
+
+
+@dataclass(frozen=True)
+class PerceptionParams:
+    """Every parameter of the pipeline (metres, counts, degrees). Defaults suit a RealSense-class
+    camera 0.5-1 m from a table. CLI option names in brackets.
+
+    voxel_size : m, voxel grid cell (0 = no down-sampling) [--voxel-size].
+    crop_box : (xmin, ymin, zmin, xmax, ymax, zmax) m in the cloud's own frame, or None [--crop-box].
+    plane_threshold : m, RANSAC inlier distance; also the height above the table below which
+        points are removed [--plane-threshold].
+    plane_iterations : RANSAC iterations per plane, at most [--plane-iterations].
+    ransac_sample : RANSAC scores hypotheses on this many random points (0 = all) [--ransac-sample].
+    ransac_probability : RANSAC stops before ``plane_iterations`` once it has drawn an all-inlier
+        sample of the best plane so far with this probability (adaptive bound
+        log(1 - p) / log(1 - w^3), w = that plane's inlier fraction); 1 = always run every
+        iteration (library only; deterministic for a seed either way).
+    max_planes : peel off up to this many planes, largest first [--max-planes].
+    plane_stop_fraction : stop peeling when fewer than this fraction of the points remain [--plane-stop-fraction].
+    plane_min_extent : m, a further plane must span at least this along both in-plane axes (else
+        it is an object face and peeling stops) [--plane-min-extent].
+    plane_min_fraction : the table must hold at least this fraction of the points [--plane-min-fraction].
+    up : (3,) the base frame's up axis, or None to take it from the dominant plane [--up].
+    table_max_tilt_deg : deg, the table's normal lies within this of ``up`` [--table-max-tilt].
+    max_height : m, points higher than this above the table are dropped [--max-height].
+    hull_filter : keep only points above the convex hull of the table's inliers [--hull/--no-hull].
+    cluster_tolerance : m, Euclidean clustering radius eps [--cluster-tolerance].
+    min_cluster_size, max_cluster_size : points per cluster (M_np of Eq. 5 is the minimum)
+        [--min-cluster-size, --max-cluster-size].
+    min_confidence : below this class probability a cluster is ``unknown`` [--min-confidence].
+    normal_radius, fpfh_radius : m, feature search radii; fpfh_voxel : m, FPFH thinning grid.
+    fpfh_max_points : a cluster is thinned on a coarser grid until at most this many points go
+        into its FPFH; stats_max_points : spacing and curvature statistics are taken at this
+        many evenly spread points of a cluster (library only; `features.cluster_features`).
+    objects : ``on-support`` keeps the clusters standing on the table (plane inliers, points
+        off the table's hull, below it or higher than ``max_height`` removed); ``all`` keeps every
+        cluster left after the planes are peeled (PCL's cluster-extraction tutorial) [--objects].
+    split : split the Euclidean clusters at concave creases (LCCP-style, `splitting`) [--split/--no-split].
+    split_cell : m, patch size of the splitting [--split-cell].
+    concavity_tolerance_deg : deg, concave links flatter than this are kept [--concavity-tolerance].
+    smoothness_deg : deg, patches whose normals differ by less than this form one smooth facet
+        before the convexity merge [--smoothness].
+    stride : organised (H, W, 3) input only: keep every ``stride``-th pixel along both image
+        axes before the voxel grid (1 = all) [--stride].
+    seed : seeds Open3D's RANSAC [--seed].
+    """
+
+    voxel_size: float = 0.004
+    crop_box: tuple[float, float, float, float, float, float] | None = None
+    plane_threshold: float = 0.007
+    plane_iterations: int = 200
+    ransac_sample: int = 2_000
+    ransac_probability: float = 0.999
+    max_planes: int = 3
+    plane_stop_fraction: float = 0.2
+    plane_min_extent: float = 0.25
+    plane_min_fraction: float = 0.05
+    up: tuple[float, float, float] | None = (0.0, 0.0, 1.0)
+    table_max_tilt_deg: float = 25.0
+    max_height: float = 0.5
+    hull_filter: bool = True
+    cluster_tolerance: float = 0.012
+    min_cluster_size: int = 15
+    max_cluster_size: int = 50_000
+    min_confidence: float = 0.5
+    normal_radius: float = 0.02
+    fpfh_radius: float = 0.03
+    fpfh_voxel: float = 0.008
+    fpfh_max_points: int = 128
+    stats_max_points: int = 256
+    objects: str = "on-support"
+    split: bool = True
+    split_cell: float = 0.01
+    concavity_tolerance_deg: float = 10.0
+    smoothness_deg: float = 13.0
+    stride: int = 2
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.objects not in OBJECT_RULES:
+            raise KsError(f"--objects must be one of {', '.join(OBJECT_RULES)}, got '{self.objects}'")
+        if not 0.001 <= self.split_cell <= 0.2:
+            raise KsError(f"--split-cell must lie in [0.001, 0.2] m, got {self.split_cell:g}")
+        if not 0.0 <= self.concavity_tolerance_deg < 90.0:
+            raise KsError(f"--concavity-tolerance must lie in [0, 90) degrees, got {self.concavity_tolerance_deg:g}")
+        if not 0.0 < self.smoothness_deg < 90.0:
+            raise KsError(f"--smoothness must lie in (0, 90) degrees, got {self.smoothness_deg:g}")
+        if int(self.stride) < 1:
+            raise KsError(f"--stride must be at least 1, got {self.stride}")
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["crop_box"] = None if self.crop_box is None else list(self.crop_box)
+        d["up"] = None if self.up is None else list(self.up)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> PerceptionParams:
+        known = {k: v for k, v in d.items() if k in cls.__dataclass_fields__}
+        if known.get("crop_box") is not None:
+            known["crop_box"] = tuple(float(v) for v in known["crop_box"])
+        if known.get("up") is not None:
+            known["up"] = tuple(float(v) for v in known["up"])
+        return cls(**known)
