@@ -319,3 +319,26 @@ def test_train_svm_takes_the_splitting_options_of_perceive(tmp_path, capsys, rep
     assert code == 2 and "no training clusters" in capsys.readouterr().err
     p = seen["params"]
     assert (p.split, p.split_cell, p.smoothness_deg, p.concavity_tolerance_deg) == (False, 0.02, 20.0, 5.0)
+
+
+def _same_partition(a, b):
+    pairs = np.unique(np.stack([a, b], axis=1), axis=0)
+    return len(pairs) == len(np.unique(a)) == len(np.unique(b))
+
+
+def test_both_patch_grids_in_one_call_equal_two_calls():
+    """`split_clusters_two_grids` runs the shifted grid as disjoint copies of the clusters in the
+    same call (grid_shift): each copy's partition is the one of a separate call on the shifted
+    points (and viewpoint)."""
+    lower = _box_surface((0.0, -0.06, 0.0), (0.12, 0.06, 0.06), skip_top_inside=((0.03, -0.03), (0.09, 0.03)))
+    upper = _box_surface((0.03, -0.03, 0.06), (0.09, 0.03, 0.12))
+    side = _box_surface((0.2, -0.05, 0.0), (0.28, 0.05, 0.09))
+    pts = np.concatenate([lower, upper, side])
+    lab = euclidean_clusters(pts, 0.012, 15)
+    table = np.array([0.0, 0.0, 1.0, 0.0])
+    m, n_lab = len(pts), lab.max() + 1
+    both = split_clusters(np.concatenate([pts, pts]), np.concatenate([lab, lab + n_lab]), VP, cell=0.01, table=table,
+                          grid_shift=np.r_[np.zeros(m), np.full(m, 0.005)])
+    assert _same_partition(both[:m], split_clusters(pts, lab, VP, cell=0.01, table=table))
+    assert _same_partition(both[m:], split_clusters(pts + 0.005, lab, VP + 0.005, cell=0.01, table=table))
+    assert len(np.unique(both[:m])) == 3  # the stack cut in two, the lone box whole

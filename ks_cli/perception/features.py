@@ -49,9 +49,14 @@ FEATURE_NAMES: tuple[str, ...] = (
 def table_basis(normal: np.ndarray) -> np.ndarray:
     """(3, 2) orthonormal in-plane axes of a plane with unit ``normal`` (deterministic)."""
     n = np.asarray(normal, dtype=float)
-    a = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
-    a /= np.linalg.norm(a)
-    return np.stack([a, np.cross(n, a)], axis=1)
+    a = cross3(n, (1.0, 0.0, 0.0) if abs(n[0]) < 0.9 else (0.0, 1.0, 0.0))
+    a /= np.sqrt(a @ a)
+    return np.stack([a, cross3(n, a)], axis=1)
+
+
+def cross3(a, b) -> np.ndarray:
+    """Cross product (3,) of two 3-vectors, without ``np.cross``'s axis handling (called per object)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]], dtype=float)
 
 
 def min_area_rectangle(uv: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
@@ -75,7 +80,7 @@ def min_area_rectangle(uv: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
         c = uv.mean(axis=0)
         d = uv.max(axis=0) - uv.min(axis=0)
         return c, np.sort(d)[::-1], 0.0
-    edges = np.roll(hull, -1, axis=0) - hull
+    edges = np.concatenate([hull[1:], hull[:1]]) - hull
     angles = np.unique(np.mod(np.arctan2(edges[:, 1], edges[:, 0]), np.pi / 2))
     c, s = np.cos(angles), np.sin(angles)
     # coordinates of hull points in each candidate frame: (A, M)

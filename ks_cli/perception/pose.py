@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ks_cli.perception.features import min_area_rectangle, table_basis
+from ks_cli.perception.features import cross3, min_area_rectangle, table_basis
 from ks_cli.transforms import quat_wxyz_from_matrix
 
 SHAPE_PRIORS: dict[str, str] = {"egg": "round", "grape": "round", "sphere": "round"}
@@ -122,7 +122,7 @@ def estimate_pose(points: np.ndarray, table: np.ndarray, viewpoint: np.ndarray, 
     # support frame
     x = basis @ np.array([np.cos(ang), np.sin(ang)])
     x = _sign_stable(x, (np.array([1.0, 0, 0]), np.array([0, 1.0, 0])))
-    R = np.stack([x, np.cross(n, x), n], axis=1)
+    R = np.stack([x, cross3(n, x), n], axis=1)
     extent = np.array([sides[0], sides[1], top])
     prior = SHAPE_PRIORS.get(label, "upright")
     radius = float("nan")

@@ -85,7 +85,7 @@ def _hull_candidates(uv: np.ndarray) -> np.ndarray:
     if ext.size < 3:
         return uv
     poly = uv[ext]
-    edge = np.roll(poly, -1, axis=0) - poly
+    edge = np.concatenate([poly[1:], poly[:1]]) - poly
     margin = 1e-9 * (float(np.abs(poly).max()) + 1.0)
     inside = np.ones(len(uv), dtype=bool)
     for (ex, ey), (px, py) in zip(edge, poly):
