@@ -34,7 +34,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from ks_cli.cli import main  # noqa: E402
-from ks_cli.learning import evaluation  # noqa: E402
+from ks_cli.learning import heldout  # noqa: E402
 from ks_cli.learning.kmp import KMP  # noqa: E402
 
 ICUB_SRC = ROOT.parent / "shared" / "real_demos" / "icub_grasp_soh2012" / "icub_grasp_encoders.csv"
@@ -94,15 +94,15 @@ def bench(name: str, work: Path, quick: bool) -> dict:
     argv = ["evaluate-kernels", str(model), "--out", str(work / f"{name}_kernels.h5"), "--force", *extra]
     if quick:
         argv += ["--select", "given"]
-    original = evaluation.KMP
+    original = heldout.KMP
     _CountingKMP.fits = 0
-    evaluation.KMP = _CountingKMP
+    heldout.KMP = _CountingKMP
     try:
         t0 = time.perf_counter()
         _run(argv)
         wall = time.perf_counter() - t0
     finally:
-        evaluation.KMP = original
+        heldout.KMP = original
     one = _one_fit(model)
     one_cov = _one_fit(model, cov=True)
     fits = _CountingKMP.fits
