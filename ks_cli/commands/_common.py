@@ -65,9 +65,9 @@ def unit_pool(*, workers: int = 1, scheduler: Optional[str] = None, out: Optiona
 
 def print_json(obj: Any) -> None:
     """Print one JSON object on stdout."""
-    from ks_cli.artifacts import _json_default
+    from ks_cli.artifacts import json_default
 
-    sys.stdout.write(json.dumps(obj, default=_json_default, indent=2) + "\n")
+    sys.stdout.write(json.dumps(obj, default=json_default, indent=2) + "\n")
     sys.stdout.flush()
 
 
