@@ -18,27 +18,26 @@ def repo_dir() -> Path:
     return REPO
 
 
+def _present(folder: Path) -> Path:
+    """The folder, or skip the test when it is absent (recorded data is not in the repository)."""
+    if not folder.is_dir():
+        pytest.skip(f"{folder} is absent")
+    return folder
+
+
 @pytest.fixture(scope="session")
 def shared_dir() -> Path:
-    if not SHARED.is_dir():
-        pytest.skip(f"shared data folder {SHARED} is absent")
-    return SHARED
+    return _present(SHARED)
 
 
 @pytest.fixture(scope="session")
 def real_demos_dir(shared_dir: Path) -> Path:
-    p = shared_dir / "real_demos"
-    if not p.is_dir():
-        pytest.skip(f"{p} is absent")
-    return p
+    return _present(shared_dir / "real_demos")
 
 
 @pytest.fixture(scope="session")
 def real_clouds_dir(shared_dir: Path) -> Path:
-    p = shared_dir / "real_clouds"
-    if not p.is_dir():
-        pytest.skip(f"{p} is absent")
-    return p
+    return _present(shared_dir / "real_clouds")
 
 
 @pytest.fixture(scope="session")

@@ -95,10 +95,17 @@ def test_cli_model_from_other_hand_exit_2(model_path, tmp_path, repo_dir, capsys
     assert "6 joints" in err and "7 joints" in err and str(model_path) in err
 
 
-def test_cli_bad_config_exit_2(model_path, tmp_path, repo_dir, capsys):
-    text = (repo_dir / "ks_cli" / "data" / "egg.toml").read_text().replace("mass = 0.068", "mass = -0.068")
+def _edited_egg_config(repo_dir, tmp_path, old: str, new: str):
+    """The shipped egg.toml with one text replaced, written to tmp_path."""
+    text = (repo_dir / "ks_cli" / "data" / "egg.toml").read_text()
+    assert old in text
     p = tmp_path / "egg.toml"
-    p.write_text(text)
+    p.write_text(text.replace(old, new))
+    return p
+
+
+def test_cli_bad_config_exit_2(model_path, tmp_path, repo_dir, capsys):
+    p = _edited_egg_config(repo_dir, tmp_path, "mass = 0.068", "mass = -0.068")
     code = main(["run-task", "egg", "--model", str(model_path), "--config", str(p), "--no-perception"])
     assert code == 2
     assert "'mass' must be > 0" in capsys.readouterr().err
@@ -134,9 +141,7 @@ def test_cli_report_seeds_overlapping_calibration_exit_2(model_path, tmp_path, c
 
 
 def test_cli_task_config_unknown_key_exit_2(model_path, tmp_path, repo_dir, capsys):
-    text = (repo_dir / "ks_cli" / "data" / "egg.toml").read_text().replace("[seeds]\n", "[seeds]\nreport = [0, 99]\n")
-    p = tmp_path / "egg.toml"
-    p.write_text(text)
+    p = _edited_egg_config(repo_dir, tmp_path, "[seeds]\n", "[seeds]\nreport = [0, 99]\n")
     code = main(["run-task", "egg", "--model", str(model_path), "--config", str(p), "--no-perception"])
     assert code == 2
     assert "[seeds] has unknown keys ['report']" in capsys.readouterr().err

@@ -17,28 +17,14 @@ from ks_cli.commands._common import (
     seed_option,
 )
 from ks_cli.commands._perception_options import (
-    CROP,
-    HULL,
-    MAX_CL,
-    MAX_H,
-    MAX_PLANES,
-    MIN_CL,
-    MIN_EXTENT,
-    MIN_FRAC,
-    PLANE_IT,
-    PLANE_THR,
-    RANSAC_SAMPLE,
-    STOP_FRAC,
-    TILT,
-    TOL,
-    UP,
-    VOXEL,
     parse_floats,
     perception_params,
+    with_perception_options,
 )
 from ks_cli.errors import KsError
 
 
+@with_perception_options
 def perceive_cmd(
     cloud: Path = typer.Argument(..., help="Recorded cloud: .pcd .ply .xyz .npy .npz, a depth .png/.npy (with "
                                  "--intrinsics), or a ROS 1/2 bag with PointCloud2 messages."),
@@ -62,12 +48,7 @@ def perceive_cmd(
     min_confidence: float = typer.Option(0.5, "--min-confidence", min=0.0, max=1.0,
                                          help="Class probability below which an object is 'unknown'."),
     seed: int = seed_option(0),
-    voxel_size: float = VOXEL, crop_box: Optional[str] = CROP, plane_threshold: float = PLANE_THR,
-    plane_iterations: int = PLANE_IT, ransac_sample: int = RANSAC_SAMPLE, max_planes: int = MAX_PLANES,
-    plane_stop_fraction: float = STOP_FRAC, plane_min_extent: float = MIN_EXTENT,
-    plane_min_fraction: float = MIN_FRAC, up: str = UP, table_max_tilt: float = TILT,
-    max_height: float = MAX_H, hull: bool = HULL, cluster_tolerance: float = TOL,
-    min_cluster_size: int = MIN_CL, max_cluster_size: int = MAX_CL,
+    perception: Optional[dict[str, Any]] = None,  # the shared perception options (with_perception_options)
     objects: str = typer.Option("on-support", "--objects", metavar="on-support|all",
                                 help="'on-support': the clusters standing on the table; 'all': every cluster left "
                                 "after the planes are peeled (PCL's cluster-extraction tutorial)."),
@@ -104,10 +85,7 @@ def perceive_cmd(
     for extra in (ply, png):
         if extra is not None and extra.exists() and not force:
             raise KsError("output exists; pass --force to replace it", extra)
-    params = perception_params(voxel_size, crop_box, plane_threshold, plane_iterations, ransac_sample, max_planes,
-                     plane_stop_fraction, plane_min_extent, plane_min_fraction, up, table_max_tilt, max_height,
-                     hull, cluster_tolerance, min_cluster_size, max_cluster_size, seed, min_confidence,
-                     extrinsic_given=extrinsic is not None)
+    params = perception_params(perception, seed, min_confidence, extrinsic_given=extrinsic is not None)
     params = replace(params, objects=objects, split=split, split_cell=split_cell,
                      concavity_tolerance_deg=concavity_tolerance, smoothness_deg=smoothness, stride=stride)
     T = read_extrinsic(extrinsic) if extrinsic is not None else None

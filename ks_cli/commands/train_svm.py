@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
+from typing import Any, Optional
 
 import numpy as np
 import typer
@@ -17,30 +17,16 @@ from ks_cli.commands._common import (
     seed_option,
 )
 from ks_cli.commands._perception_options import (
-    CROP,
-    HULL,
-    MAX_CL,
-    MAX_H,
-    MAX_PLANES,
-    MIN_CL,
-    MIN_EXTENT,
-    MIN_FRAC,
-    PLANE_IT,
-    PLANE_THR,
-    RANSAC_SAMPLE,
-    STOP_FRAC,
-    TILT,
-    TOL,
-    UP,
-    VOXEL,
     confusion_table,
     parse_floats,
     perception_params,
     progress_bar,
+    with_perception_options,
 )
 from ks_cli.errors import KsError
 
 
+@with_perception_options
 def train_svm_cmd(
     dataset: Path = typer.Argument(..., help="A cloud_dataset artifact (ks simulate-scenes) or a folder of "
                                    "per-label cluster files LABEL/*.pcd|ply|npy|xyz (base frame, z up, metres)."),
@@ -51,12 +37,7 @@ def train_svm_cmd(
     cv: int = typer.Option(5, "--cv", min=2, help="Folds of the stratified cross-validation choosing C and gamma."),
     viewpoint: str = typer.Option("0.12,0,1.30", "--viewpoint", metavar="X,Y,Z",
                                   help="Folder input only: sensor position (m) the clusters were seen from."),
-    voxel_size: float = VOXEL, crop_box: Optional[str] = CROP, plane_threshold: float = PLANE_THR,
-    plane_iterations: int = PLANE_IT, ransac_sample: int = RANSAC_SAMPLE, max_planes: int = MAX_PLANES,
-    plane_stop_fraction: float = STOP_FRAC, plane_min_extent: float = MIN_EXTENT,
-    plane_min_fraction: float = MIN_FRAC, up: str = UP, table_max_tilt: float = TILT,
-    max_height: float = MAX_H, hull: bool = HULL, cluster_tolerance: float = TOL,
-    min_cluster_size: int = MIN_CL, max_cluster_size: int = MAX_CL,
+    perception: Optional[dict[str, Any]] = None,  # the shared perception options (with_perception_options)
 ) -> None:
     """Train the RBF-SVM object classifier (C, gamma by stratified cross-validation).
 
@@ -73,9 +54,7 @@ def train_svm_cmd(
 
     check_output(out, force)
     # the dataset's clouds are in the base frame: up is +z unless given
-    params = perception_params(voxel_size, crop_box, plane_threshold, plane_iterations, ransac_sample, max_planes,
-                     plane_stop_fraction, plane_min_extent, plane_min_fraction, up, table_max_tilt, max_height,
-                     hull, cluster_tolerance, min_cluster_size, max_cluster_size, seed, extrinsic_given=True)
+    params = perception_params(perception, seed, extrinsic_given=True)
     if not dataset.exists():
         raise KsError("no such dataset file or folder", dataset)
     if dataset.is_dir():
