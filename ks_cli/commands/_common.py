@@ -30,6 +30,11 @@ def json_option() -> Any:
     return typer.Option(False, "--json", help="Print one JSON object on stdout (nothing else on stdout).")
 
 
+def hand_option(uses: str) -> Any:
+    """``--hand``: the hand config TOML, saying what the command uses of it; default the shipped one."""
+    return typer.Option(None, "--hand", help=f"Hand config TOML ({uses}). Default: ks_cli/data/hand.toml.")
+
+
 def optional_path_option(flag: str, help_text: str) -> Any:
     return typer.Option(None, flag, help=help_text)
 

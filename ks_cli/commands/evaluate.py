@@ -10,6 +10,7 @@ import typer
 from ks_cli.commands._common import (
     console,
     force_option,
+    hand_option,
     json_option,
     out_option,
     print_json,
@@ -69,9 +70,8 @@ def evaluate_kernels_cmd(
                                                                   "object class of the model."),
     figure_objects: Optional[str] = typer.Option(None, "--figure-objects", help="The three objects of the figure. "
                                                  "Default: cube_m,sphere_m,cylinder_m when present."),
-    hand_path: Optional[Path] = typer.Option(None, "--hand", help="Hand config TOML whose kinematics Eq. 7 uses to map "
-                                                                  "a held-out object's size to its grasp via-point. "
-                                                                  "Default: ks_cli/data/hand.toml."),
+    hand_path: Optional[Path] = hand_option("its kinematics map a held-out object's size to its grasp via-point by "
+                                            "Eq. 7"),
     adaptation: str = typer.Option("auto", "--adaptation", help="How a held-out object's descriptor becomes its "
                                    "via-point: 'eq7' (the paper's Eq. 7 mapping, needs the hand's kinematics), "
                                    "'regression' (a least-squares line of the training objects' grasp coefficients "

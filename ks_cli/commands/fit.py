@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 
-from ks_cli.commands._common import console, force_option, json_option, out_option, print_json, seed_option
+from ks_cli.commands._common import console, force_option, hand_option, json_option, out_option, print_json, seed_option
 from ks_cli.errors import KsError
 
 
@@ -64,8 +64,7 @@ def fit(
     seed: int = seed_option(),
     force: bool = force_option(),
     as_json: bool = json_option(),
-    hand_path: Optional[Path] = typer.Option(None, "--hand", help="Hand config TOML (joint order, nominal posture). "
-                                                                  "Default: ks_cli/data/hand.toml."),
+    hand_path: Optional[Path] = hand_option("joint order, nominal posture"),
 ) -> None:
     """Fit the synergy model: PCA synergies (Eq. 1), synergistic trajectories on a normalised time base,
     a GMM over (t, e) per object and pooled, and the GMR reference trajectories (t, mu, Sigma)."""

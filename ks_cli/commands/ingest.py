@@ -10,6 +10,7 @@ import typer
 from ks_cli.commands._common import (
     console,
     force_option,
+    hand_option,
     json_option,
     out_option,
     print_json,
@@ -47,8 +48,7 @@ def ingest(
                                                                           "(one number: all three). Default: sidecar."),
     object_shape: Optional[str] = typer.Option(None, "--object-shape", help="Object shape (cube, sphere, cylinder, "
                                                                             "ellipsoid, ...). Default: sidecar."),
-    hand_path: Optional[Path] = typer.Option(None, "--hand", help="Hand config TOML (joint names, limits, nominal "
-                                                                  "posture). Default: ks_cli/data/hand.toml."),
+    hand_path: Optional[Path] = hand_option("joint names, limits, nominal posture"),
     joint_map: Optional[str] = typer.Option(None, "--joint-map", help="Rename foreign joints: OLD=NEW,... onto the "
                                                                       "hand's joint names (OLD= drops a joint). "
                                                                       "Default: none (names must match)."),

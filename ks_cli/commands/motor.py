@@ -9,7 +9,7 @@ from typing import Any, Optional
 import numpy as np
 import typer
 
-from ks_cli.commands._common import console, force_option, json_option, out_option, print_json, seed_option
+from ks_cli.commands._common import console, force_option, hand_option, json_option, out_option, print_json, seed_option
 from ks_cli.errors import KsError
 
 #: The network needs at least this many presses (it holds 20 % out to report its error).
@@ -18,8 +18,7 @@ MIN_SAMPLES = 10
 
 def calibrate_motor(
     out: Path = out_option("motor.h5", "Output motor_model artifact (HDF5). Default: motor.h5."),
-    hand_config: Optional[Path] = typer.Option(None, "--hand", help="Hand config TOML (default ks_cli/data/hand.toml; "
-                                                                     "its [actuation] gives K_m, gear ratio, I_max)."),
+    hand_config: Optional[Path] = hand_option("its actuation section gives K_m, gear ratio, I_max"),
     samples: int = typer.Option(400, "--samples", help="Simulated calibration presses (20 % held out to report the "
                                                        "fit error). Default: 400 (about 3 s)."),
     force: bool = force_option(),
