@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from ks_cli.config import HandConfig
+from ks_cli.control.kinematics import fingertip_frames_jacobian, hand_geometry
 from ks_cli.control.motor import (
     MotorParams,
     calibration_features,
@@ -49,6 +50,7 @@ class CurrentLaw:
         self.network_ = np.zeros(hand.n_joints)
         self.force_error_ = np.zeros(len(self.grasp_idx))
         self.source = "network" if network is not None else "analytic"
+        self._geom = hand_geometry(hand)
         self._layers = None
         if network is not None and hasattr(network, "mlp_"):
             m = network.mlp_
@@ -93,7 +95,9 @@ class CurrentLaw:
         readings = np.zeros((5, 3))
         readings[self.grasp_idx, 0] = f_cmd                 # pad frame: [normal, t1, t2]
         th = np.clip(np.asarray(theta, dtype=float), self.hand.lower, self.hand.upper)
-        self.analytic_ = currents_from_forces(self.hand, th, readings_to_palm(self.hand, th, readings), self.params)
+        tips, jac = fingertip_frames_jacobian(self.hand, th, self._geom)   # one pass over the finger chains
+        self.analytic_ = currents_from_forces(self.hand, th, readings_to_palm(self.hand, th, readings, frames=tips),
+                                              self.params, jacobian=jac)
         if self.network is not None:
             self.network_ = self.network_currents(calibration_features(readings, th))
             from_force = self.network_

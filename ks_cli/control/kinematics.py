@@ -386,7 +386,10 @@ def fingertip_frames(hand: HandConfig, theta: np.ndarray, geom: HandGeometry | N
     """Pad frames in the palm frame, shape (5, 4, 4): origin at the pad point, axes of the
     distal phalanx (``x`` flexion axis, ``y`` along the phalanx, ``z`` the pad's outward normal)."""
     geom = geom or hand_geometry(hand)
-    frames = _chain_frames(geom, _check_theta(hand, theta))
+    return _tip_frames(geom, _chain_frames(geom, _check_theta(hand, theta)))
+
+
+def _tip_frames(geom: HandGeometry, frames: list[list[np.ndarray]]) -> np.ndarray:
     out = np.empty((5, 4, 4))
     for f, fr in enumerate(frames):
         T = fr[-1].copy()
@@ -422,9 +425,20 @@ def fingertip_jacobian(hand: HandConfig, theta: np.ndarray, geom: HandGeometry |
         the actuator torques balancing a force ``f_applied`` the pad exerts on an object.
     """
     geom = geom or hand_geometry(hand)
-    theta = _check_theta(hand, theta)
-    frames = _chain_frames(geom, theta)
-    J = np.zeros((5, 3, hand.n_joints))
+    return _tip_jacobian(geom, _chain_frames(geom, _check_theta(hand, theta)), hand.n_joints)
+
+
+def fingertip_frames_jacobian(hand: HandConfig, theta: np.ndarray,
+                              geom: HandGeometry | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """`fingertip_frames` and `fingertip_jacobian` at one posture from one pass over the chains
+    (the same numbers as the two calls; the current law needs both every control step)."""
+    geom = geom or hand_geometry(hand)
+    frames = _chain_frames(geom, _check_theta(hand, theta))
+    return _tip_frames(geom, frames), _tip_jacobian(geom, frames, hand.n_joints)
+
+
+def _tip_jacobian(geom: HandGeometry, frames: list[list[np.ndarray]], n_joints: int) -> np.ndarray:
+    J = np.zeros((5, 3, n_joints))
     for f, (chain, fr) in enumerate(zip(geom.chains, frames)):
         fr = np.array(fr)  # (L, 4, 4)
         p = fr[-1, :3, :3] @ geom.pad_point[f] + fr[-1, :3, 3]

@@ -159,19 +159,22 @@ def finger_actuators(hand: HandConfig) -> list[np.ndarray]:
     return [np.array(sorted({link.actuator for link in chain})) for chain in geom.chains]
 
 
-def readings_to_palm(hand: HandConfig, theta: np.ndarray, readings: np.ndarray) -> np.ndarray:
+def readings_to_palm(hand: HandConfig, theta: np.ndarray, readings: np.ndarray, *,
+                     frames: np.ndarray | None = None) -> np.ndarray:
     """Tactile readings ``[normal, t1, t2]`` (5, 3) in the pad frames -> forces (5, 3) in the palm
-    frame (the force each pad exerts; see `ks_cli.sim.tactile`)."""
-    R = fingertip_frames(hand, theta)[:, :3, :3]
+    frame (the force each pad exerts; see `ks_cli.sim.tactile`). ``frames``: the pad frames
+    (5, 4, 4) at ``theta`` when the caller has them (`fingertip_frames`)."""
+    R = (fingertip_frames(hand, theta) if frames is None else frames)[:, :3, :3]
     local = np.asarray(readings, dtype=float)[:, [1, 2, 0]]
     return np.einsum("fij,fj->fi", R, local)
 
 
 def currents_from_forces(hand: HandConfig, theta: np.ndarray, forces_palm: np.ndarray,
-                         params: MotorParams | None = None) -> np.ndarray:
-    """Static currents (J,) (A) that balance pad forces (5, 3) (palm frame, N) at posture theta."""
+                         params: MotorParams | None = None, *, jacobian: np.ndarray | None = None) -> np.ndarray:
+    """Static currents (J,) (A) that balance pad forces (5, 3) (palm frame, N) at posture theta.
+    ``jacobian``: `fingertip_jacobian` at ``theta`` when the caller has it."""
     params = params or motor_params(hand)
-    J = fingertip_jacobian(hand, theta)
+    J = fingertip_jacobian(hand, theta) if jacobian is None else jacobian
     tau = np.einsum("fij,fi->j", J, np.asarray(forces_palm, dtype=float))
     return torques_to_currents(tau, params)
 

@@ -305,8 +305,7 @@ class SimEnv:
             self.h.set_hand_ctrl(d, cmd.hand_theta)
         self._disturb()
         t0 = time.perf_counter()
-        for _ in range(self.n_sub):
-            mujoco.mj_step(m, d)
+        mujoco.mj_step(m, d, self.n_sub)   # the command is held over the control period
         self.physics_time += time.perf_counter() - t0
         mech = self.scene.mechanism
         if mech is not None:

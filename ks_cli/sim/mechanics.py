@@ -75,30 +75,21 @@ def object_contact_forces(model: Any, data: Any, geoms: np.ndarray) -> dict[int,
     ``geoms`` are the object's geom ids; the result maps the other geom's id to the force the
     object receives from it.
     """
-    import mujoco
+    from ks_cli.sim.contacts import contact_forces
 
     out: dict[int, np.ndarray] = {}
-    ncon = data.ncon
-    if not ncon:
+    index, pair, f2, _ = contact_forces(model, data)   # f2: the force on geom2 (world)
+    if not index.size:
         return out
-    con = data.contact
-    pair = con.geom[:ncon]
     member = np.zeros(model.ngeom, dtype=bool)
     member[np.asarray(geoms, dtype=int)] = True
     in1 = member[pair[:, 0]]
     in2 = member[pair[:, 1]]
-    hits = np.flatnonzero((in1 ^ in2) & (con.efc_address[:ncon] >= 0))
-    if not hits.size:
-        return out
-    frames = con.frame[:ncon]
-    f6 = np.zeros(6)
-    for i in hits:
-        mujoco.mj_contactForce(model, data, int(i), f6)
-        f2 = frames[i].reshape(3, 3).T @ f6[:3]  # force on geom2
-        if in2[i]:
-            other, f = int(pair[i, 0]), f2
+    for j in np.flatnonzero(in1 ^ in2):
+        if in2[j]:
+            other, f = int(pair[j, 0]), f2[j]
         else:
-            other, f = int(pair[i, 1]), -f2
+            other, f = int(pair[j, 1]), -f2[j]
         out[other] = out[other] + f if other in out else f
     return out
 

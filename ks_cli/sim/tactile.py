@@ -47,7 +47,7 @@ def pad_contact_forces(model: Any, data: Any, pad_geoms: np.ndarray) -> tuple[np
         Force-weighted mean contact point (m); the pad geom's centre when not in contact.
     n_contacts : int array, shape (P,)
     """
-    import mujoco
+    from ks_cli.sim.contacts import contact_forces
 
     pad_geoms = np.asarray(pad_geoms, dtype=int)
     P = pad_geoms.size
@@ -55,29 +55,27 @@ def pad_contact_forces(model: Any, data: Any, pad_geoms: np.ndarray) -> tuple[np
     wpoint = np.zeros((P, 3))
     wsum = np.zeros(P)
     count = np.zeros(P, dtype=int)
-    ncon = data.ncon
-    if ncon:
-        con = data.contact
-        geom = con.geom[:ncon]
+    index, geom, f_on_geom2, normal = contact_forces(model, data)
+    if index.size:
         lut = np.full(model.ngeom, -1, dtype=int)
         lut[pad_geoms] = np.arange(P)
         k1, k2 = lut[geom[:, 0]], lut[geom[:, 1]]
-        hits = np.flatnonzero(((k1 >= 0) | (k2 >= 0)) & (con.efc_address[:ncon] >= 0))
-        if hits.size:
-            frames = con.frame[:ncon]
-            pos = con.pos[:ncon]
-            f6 = np.zeros(6)
-            for i in hits:  # a loop beats vectorising for the few contacts of five pads
-                mujoco.mj_contactForce(model, data, int(i), f6)
-                f_on_geom2 = frames[i].reshape(3, 3).T @ f6[:3]
-                w = abs(f6[0])
-                # a pad pushes with +f on geom2 when it is geom1, and receives +f when it is geom2
-                for k, sign in ((k1[i], 1.0), (k2[i], -1.0)):
-                    if k >= 0:
-                        force[k] += sign * f_on_geom2
-                        wpoint[k] += w * pos[i]
-                        wsum[k] += w
-                        count[k] += 1
+        sel = (k1 >= 0) | (k2 >= 0)
+        if np.any(sel):
+            # one entry per (contact, pad side), in contact order, geom1 before geom2: the sums
+            # below add them in the order of a loop over the contacts (np.add.at is unbuffered)
+            k = np.stack([k1[sel], k2[sel]], axis=1).ravel()
+            sign = np.tile([1.0, -1.0], int(np.count_nonzero(sel)))
+            f = np.repeat(f_on_geom2[sel], 2, axis=0)
+            w = np.repeat(np.abs(normal[sel]), 2)
+            pos = np.repeat(np.asarray(data.contact.pos[: data.ncon])[index[sel]], 2, axis=0)
+            on = k >= 0
+            k, sign, f, w, pos = k[on], sign[on], f[on], w[on], pos[on]
+            # a pad pushes with +f on geom2 when it is geom1, and receives +f when it is geom2
+            np.add.at(force, k, sign[:, None] * f)
+            np.add.at(wpoint, k, w[:, None] * pos)
+            np.add.at(wsum, k, w)
+            np.add.at(count, k, 1)
     point = data.geom_xpos[pad_geoms].copy()
     ok = wsum > 0
     point[ok] = wpoint[ok] / wsum[ok, None]
