@@ -87,5 +87,5 @@ def test_vectorised_contact_forces_equal_the_per_contact_loop(cone):
             np.testing.assert_array_equal(o_new[g], o_ref[g])
         touched += int(new[2].sum() > 0)
     assert touched > 100   # the check ran on states with pad contacts
-    idx, geom, f, fn = contact_forces(model, data)
-    assert idx.size == geom.shape[0] == f.shape[0] == fn.size > 0
+    idx, f, fn = contact_forces(model, data)
+    assert idx.size == f.shape[0] == fn.size == int(np.sum(data.contact.efc_address[:data.ncon] >= 0)) > 0

@@ -98,10 +98,14 @@ def to_contact_frames(forces: np.ndarray, normals: np.ndarray) -> np.ndarray:
     """
     f = np.atleast_2d(np.asarray(forces, dtype=float))
     nrm = np.atleast_2d(np.asarray(normals, dtype=float))
-    nrm = nrm / np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
-    fn = np.sum(f * nrm, axis=1)
-    ft = np.linalg.norm(f - fn[:, None] * nrm, axis=1)
-    return np.stack([fn, ft, np.zeros_like(fn)], axis=1)
+    # np.linalg.norm(x, axis=1) is sqrt(add.reduce(x * x, axis=1)): the same numbers, called directly
+    nrm = nrm / np.maximum(np.sqrt(np.add.reduce(nrm * nrm, axis=1, keepdims=True)), 1e-12)
+    fn = np.add.reduce(f * nrm, axis=1)
+    t = f - fn[:, None] * nrm
+    out = np.zeros((fn.shape[0], 3))
+    out[:, 0] = fn
+    out[:, 1] = np.sqrt(np.add.reduce(t * t, axis=1))
+    return out
 
 
 def friction_margin(forces: np.ndarray, mu: float | np.ndarray, min_normal: float = 1e-3) -> np.ndarray:
@@ -125,10 +129,10 @@ def friction_margin(forces: np.ndarray, mu: float | np.ndarray, min_normal: floa
     f = np.atleast_2d(np.asarray(forces, dtype=float))
     fn = f[:, 0]
     ft = np.hypot(f[:, 1], f[:, 2])
-    mu = np.broadcast_to(np.asarray(mu, dtype=float), fn.shape)
     out = np.full(fn.shape, np.nan)
     touching = fn > min_normal
-    out[touching] = 1.0 - ft[touching] / (mu[touching] * fn[touching])
+    mu_t = float(mu) if np.ndim(mu) == 0 else np.broadcast_to(np.asarray(mu, dtype=float), fn.shape)[touching]
+    out[touching] = 1.0 - ft[touching] / (mu_t * fn[touching])
     return out
 
 
@@ -218,10 +222,10 @@ class GripRegulator:
         need = float(np.max(required_normal_force(ft, self.mu, c.margin_target))) if len(f) else 0.0
         target = max(c.force_min, f_wrench, need)
         margins = friction_margin(f, self.mu)
-        if np.any(np.nan_to_num(margins, nan=1.0) < 0.0):
+        if (margins < 0.0).any():   # NaN (no contact) compares False
             target *= c.slip_boost
         top = min(c.force_max, c.safety * c.force_limit)
-        return float(np.clip(target, c.force_min, max(top, c.force_min)))
+        return float(min(max(target, c.force_min), max(top, c.force_min)))
 
     def update(self, forces: np.ndarray, dt: float, f_wrench: float = 0.0,
                grip: np.ndarray | None = None) -> float:

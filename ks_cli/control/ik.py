@@ -17,13 +17,20 @@ singular step.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+
+def vec_norm(v: np.ndarray) -> float:
+    """``np.linalg.norm`` of a vector, the same number (``sqrt(v . v)``) without its overhead."""
+    return math.sqrt(float(v.dot(v)))
 
 
 def rotation_error(R_current: np.ndarray, R_target: np.ndarray) -> np.ndarray:
     """Rotation vector (3,) of ``R_target R_current^T`` (world frame), angle in [0, pi]."""
     Re = np.asarray(R_target) @ np.asarray(R_current).T
-    cos = np.clip((np.trace(Re) - 1.0) / 2.0, -1.0, 1.0)
+    cos = min(max((Re.trace() - 1.0) / 2.0, -1.0), 1.0)
     angle = np.arccos(cos)
     v = np.array([Re[2, 1] - Re[1, 2], Re[0, 2] - Re[2, 0], Re[1, 0] - Re[0, 1]])
     if angle < 1e-9:
@@ -104,11 +111,11 @@ def dls_step(
     dq0 = np.zeros(n) if q_rest_a is None else null_gain * (q_rest_a - q)
     dq = dq0 + J.T @ np.linalg.solve(J @ J.T + damping ** 2 * eye_m, err - J @ dq0)
     if max_step is not None and n:
-        peak = float(np.max(np.abs(dq)))
+        peak = float(np.abs(dq).max())
         if peak > max_step:
             dq *= max_step / peak
     q_new = q + dq
-    if np.all(q_new >= lower) and np.all(q_new <= upper):
+    if (q_new >= lower).all() and (q_new <= upper).all():
         return q_new
     active = np.ones(n, dtype=bool)
     dq = np.zeros(n)
@@ -145,14 +152,14 @@ def pose_error(p: np.ndarray, R: np.ndarray, p_target: np.ndarray, R_target: np.
     """
     ep = np.asarray(p_target, dtype=float) - np.asarray(p, dtype=float)
     if max_pos is not None:
-        nrm = np.linalg.norm(ep)
+        nrm = vec_norm(ep)
         if nrm > max_pos:
             ep = ep * (max_pos / nrm)
     if R_target is None:
         return k_pos * ep
     er = rotation_error(R, R_target)
     if max_rot is not None:
-        nrm = np.linalg.norm(er)
+        nrm = vec_norm(er)
         if nrm > max_rot:
             er = er * (max_rot / nrm)
     return np.concatenate([k_pos * ep, k_rot * er])

@@ -1,13 +1,17 @@
-"""World contact forces of MuJoCo's active contacts, all at once (the sensors' and monitors' input).
+"""World contact forces of MuJoCo's active contacts (the fingertip sensors' and monitors' input).
 
-`contact_forces` returns, for every contact of the current state that has constraint rows, the
+`contact_forces` returns, for chosen contacts of the current state that have constraint rows, the
 force that geom2 receives, in world coordinates: ``frame^T f`` with ``f`` the first three
 components of ``mujoco.mj_contactForce`` (normal, tangential 1, tangential 2; the contact frame's
 first row is the normal from geom1 to geom2). With elliptic friction cones (the worlds of
 `ks_cli.sim.mjcf`) ``mj_contactForce`` is a copy of the contact's ``efc_force`` rows, so the
-forces are gathered from ``efc_force`` in one vectorised pass, bit-for-bit the numbers of the
-per-contact call (the stacked ``matmul`` rounds as the single one does); pyramidal cones, whose
-forces must be decoded from the pyramid edges, use the per-contact call.
+forces are read from ``efc_force`` directly and rotated in one stacked ``matmul`` (which rounds
+as the single ``frame.T @ f`` does: the numbers are bit-for-bit those of the per-contact call);
+pyramidal cones, whose forces must be decoded from the pyramid edges, use the per-contact call.
+
+`contacts_touching` lists the contacts of the state between a geom set and anything else, from
+plain Python lists: a world has a handful of contacts per step, so this is faster than numpy's
+per-call overhead, and it runs every control step.
 """
 
 from __future__ import annotations
@@ -16,39 +20,66 @@ from typing import Any
 
 import numpy as np
 
+_ELLIPTIC = 1   # mujoco.mjtCone.mjCONE_ELLIPTIC
 
-def contact_forces(model: Any, data: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Force on geom2 (world) of every active contact with constraint rows.
+
+def contacts_touching(data: Any, geoms: dict[int, int]) -> list[tuple[int, int, int, int, int]]:
+    """Contacts with constraint rows that involve a geom of ``geoms`` (geom id -> slot).
+
+    Returns ``(contact index, geom1, geom2, slot of geom1 or -1, slot of geom2 or -1)`` in contact
+    order."""
+    ncon = int(data.ncon)
+    if not ncon:
+        return []
+    con = data.contact
+    pairs = con.geom[:ncon].tolist()
+    adr = con.efc_address[:ncon].tolist()
+    out = []
+    for i, ((g1, g2), a) in enumerate(zip(pairs, adr)):
+        if a < 0:
+            continue
+        k1, k2 = geoms.get(g1, -1), geoms.get(g2, -1)
+        if k1 >= 0 or k2 >= 0:
+            out.append((i, g1, g2, k1, k2))
+    return out
+
+
+def contact_forces(model: Any, data: Any, index: np.ndarray | list[int] | None = None
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Force on geom2 (world) of contacts with constraint rows.
+
+    Parameters
+    ----------
+    index : contact indices into ``data.contact`` (each with ``efc_address >= 0``); default:
+        every active contact with constraint rows.
 
     Returns
     -------
-    index : int array (n,)  contact indices into ``data.contact``.
-    geom : int array (n, 2)  the contacts' geom pairs.
+    index : int array (n,)  the contact indices.
     force : array (n, 3)  force (N) that geom2 receives, world frame (geom1 receives ``-force``).
     normal_force : array (n,)  the contact-frame normal component (N), ``mj_contactForce``'s first.
     """
     import mujoco
 
     ncon = int(data.ncon)
-    if not ncon:
-        return np.zeros(0, dtype=int), np.zeros((0, 2), dtype=int), np.zeros((0, 3)), np.zeros(0)
     con = data.contact
-    adr = np.asarray(con.efc_address[:ncon])
-    index = np.flatnonzero(adr >= 0)
-    geom = np.asarray(con.geom[:ncon])[index]
-    frames = np.asarray(con.frame[:ncon])[index].reshape(-1, 3, 3)
-    f3 = np.zeros((index.size, 3))
-    if int(model.opt.cone) == int(mujoco.mjtCone.mjCONE_ELLIPTIC):
-        dim = np.asarray(con.dim[:ncon])[index]
-        efc = np.asarray(data.efc_force)
-        a = adr[index]
-        for k in range(3):
-            use = dim > k
-            f3[use, k] = efc[a[use] + k]
+    if index is None:
+        index = [i for i, a in enumerate(con.efc_address[:ncon].tolist()) if a >= 0] if ncon else []
+    idx = [int(i) for i in index]
+    f3 = np.zeros((len(idx), 3))
+    if not idx:
+        return np.zeros(0, dtype=int), f3, np.zeros(0)
+    if int(model.opt.cone) == _ELLIPTIC:
+        efc = data.efc_force
+        adr, dim = con.efc_address, con.dim
+        for j, i in enumerate(idx):
+            a, n = int(adr[i]), min(int(dim[i]), 3)
+            f3[j, :n] = efc[a:a + n]
     else:
         f6 = np.zeros(6)
-        for j, i in enumerate(index):
-            mujoco.mj_contactForce(model, data, int(i), f6)
+        for j, i in enumerate(idx):
+            mujoco.mj_contactForce(model, data, i, f6)
             f3[j] = f6[:3]
+    frames = con.frame[idx].reshape(-1, 3, 3)
     force = np.matmul(frames.transpose(0, 2, 1), f3[:, :, None])[:, :, 0]
-    return index, geom, force, f3[:, 0].copy()
+    return np.array(idx, dtype=int), force, f3[:, 0].copy()

@@ -75,21 +75,19 @@ def object_contact_forces(model: Any, data: Any, geoms: np.ndarray) -> dict[int,
     ``geoms`` are the object's geom ids; the result maps the other geom's id to the force the
     object receives from it.
     """
-    from ks_cli.sim.contacts import contact_forces
+    from ks_cli.sim.contacts import contact_forces, contacts_touching
 
     out: dict[int, np.ndarray] = {}
-    index, pair, f2, _ = contact_forces(model, data)   # f2: the force on geom2 (world)
-    if not index.size:
+    hits = [h for h in contacts_touching(data, {int(g): 0 for g in np.asarray(geoms).tolist()})
+            if (h[3] >= 0) != (h[4] >= 0)]   # the object against another geom, not itself
+    if not hits:
         return out
-    member = np.zeros(model.ngeom, dtype=bool)
-    member[np.asarray(geoms, dtype=int)] = True
-    in1 = member[pair[:, 0]]
-    in2 = member[pair[:, 1]]
-    for j in np.flatnonzero(in1 ^ in2):
-        if in2[j]:
-            other, f = int(pair[j, 0]), f2[j]
+    _, f_on_geom2, _ = contact_forces(model, data, [h[0] for h in hits])
+    for (_, g1, g2, _, k2), f2 in zip(hits, f_on_geom2):
+        if k2 >= 0:
+            other, f = int(g1), f2
         else:
-            other, f = int(pair[j, 1]), -f2[j]
+            other, f = int(g2), -f2
         out[other] = out[other] + f if other in out else f
     return out
 

@@ -28,6 +28,7 @@ import numpy as np
 
 from ks_cli.config import HandConfig
 from ks_cli.errors import KsError
+from ks_cli.sim.contacts import contact_forces, contacts_touching
 
 
 def pad_contact_forces(model: Any, data: Any, pad_geoms: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -47,39 +48,34 @@ def pad_contact_forces(model: Any, data: Any, pad_geoms: np.ndarray) -> tuple[np
         Force-weighted mean contact point (m); the pad geom's centre when not in contact.
     n_contacts : int array, shape (P,)
     """
-    from ks_cli.sim.contacts import contact_forces
-
     pad_geoms = np.asarray(pad_geoms, dtype=int)
     P = pad_geoms.size
-    force = np.zeros((P, 3))
-    wpoint = np.zeros((P, 3))
-    wsum = np.zeros(P)
-    count = np.zeros(P, dtype=int)
-    index, geom, f_on_geom2, normal = contact_forces(model, data)
-    if index.size:
-        lut = np.full(model.ngeom, -1, dtype=int)
-        lut[pad_geoms] = np.arange(P)
-        k1, k2 = lut[geom[:, 0]], lut[geom[:, 1]]
-        sel = (k1 >= 0) | (k2 >= 0)
-        if np.any(sel):
-            # one entry per (contact, pad side), in contact order, geom1 before geom2: the sums
-            # below add them in the order of a loop over the contacts (np.add.at is unbuffered)
-            k = np.stack([k1[sel], k2[sel]], axis=1).ravel()
-            sign = np.tile([1.0, -1.0], int(np.count_nonzero(sel)))
-            f = np.repeat(f_on_geom2[sel], 2, axis=0)
-            w = np.repeat(np.abs(normal[sel]), 2)
-            pos = np.repeat(np.asarray(data.contact.pos[: data.ncon])[index[sel]], 2, axis=0)
-            on = k >= 0
-            k, sign, f, w, pos = k[on], sign[on], f[on], w[on], pos[on]
-            # a pad pushes with +f on geom2 when it is geom1, and receives +f when it is geom2
-            np.add.at(force, k, sign[:, None] * f)
-            np.add.at(wpoint, k, w[:, None] * pos)
-            np.add.at(wsum, k, w)
-            np.add.at(count, k, 1)
+    hits = contacts_touching(data, {int(g): k for k, g in enumerate(pad_geoms.tolist())})
     point = data.geom_xpos[pad_geoms].copy()
+    if not hits:
+        return np.zeros((P, 3)), point, np.zeros(P, dtype=int)
+    index, f_on_geom2, normal = contact_forces(model, data, [h[0] for h in hits])
+    # sums in Python floats over the few pad contacts, in contact order (the same IEEE operations
+    # as numpy's element-wise ones, without their per-call cost)
+    fsum = [[0.0, 0.0, 0.0] for _ in range(P)]
+    psum = [[0.0, 0.0, 0.0] for _ in range(P)]
+    ws = [0.0] * P
+    cnt = [0] * P
+    pos = data.contact.pos[index].tolist()
+    for (_, _, _, k1, k2), f2, w, p in zip(hits, f_on_geom2.tolist(), np.abs(normal).tolist(), pos):
+        # a pad pushes with +f on geom2 when it is geom1, and receives +f when it is geom2
+        for k, sign in ((k1, 1.0), (k2, -1.0)):
+            if k >= 0:
+                fk, pk = fsum[k], psum[k]
+                for c in range(3):
+                    fk[c] += sign * f2[c]
+                    pk[c] += w * p[c]
+                ws[k] += w
+                cnt[k] += 1
+    wsum = np.array(ws)
     ok = wsum > 0
-    point[ok] = wpoint[ok] / wsum[ok, None]
-    return force, point, count
+    point[ok] = np.array(psum)[ok] / wsum[ok, None]
+    return np.array(fsum), point, np.array(cnt, dtype=int)
 
 
 def world_to_pad(data: Any, pad_geoms: np.ndarray, force_world: np.ndarray) -> np.ndarray:
