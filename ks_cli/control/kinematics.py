@@ -444,7 +444,11 @@ def _tip_jacobian(geom: HandGeometry, frames: list[list[np.ndarray]], n_joints: 
         p = fr[-1, :3, :3] @ geom.pad_point[f] + fr[-1, :3, 3]
         axes = np.array([link.axis for link in chain])
         w = np.einsum("lij,lj->li", fr[:, :3, :3], axes)
-        cols = np.cross(w, p - fr[:, :3, 3])
+        d = p - fr[:, :3, 3]
+        cols = np.empty_like(w)   # np.cross(w, d), its arithmetic written out (np.cross's overhead dominates)
+        cols[:, 0] = w[:, 1] * d[:, 2] - w[:, 2] * d[:, 1]
+        cols[:, 1] = w[:, 2] * d[:, 0] - w[:, 0] * d[:, 2]
+        cols[:, 2] = w[:, 0] * d[:, 1] - w[:, 1] * d[:, 0]
         for link, col in zip(chain, cols):
             J[f, :, link.actuator] += link.coeff * col
     return J
