@@ -1,16 +1,20 @@
-"""Task benchmark: real-time factor of one egg episode (with and without the camera + perception
-step), the control step's time split into perception, controller and physics, and
-(``--trials N``) success rates with and without tactile regulation over N randomised episodes.
+"""Task benchmark: real-time factor of the egg episode with the camera + perception step in both
+hand actuation modes (position servos, current-driven motors), the control step's time split into
+perception, controller, physics and other, and (``--trials N``) success rates with and without
+tactile regulation over N randomised episodes.
 
 The real-time factor is simulated seconds per wall second of the whole episode (model build,
 settle, perception, planning, control). The split is measured in the same run by the episode
-itself (`ks_cli.tasks.rollout.EpisodeResult.timing`): perception (camera capture + pipeline),
-controller (arm IK step, sensed contact frames, wrench need, hand law) and physics (the
-``mj_step`` calls), each per control step; the physics share is the baseline the others are
-compared with. Target: >= 5x real time.
+itself (`ks_cli.tasks.rollout.EpisodeResult.timing`), in microseconds per 2 ms control step:
+perception (camera capture + pipeline), controller (arm IK step, sensed contact frames, wrench
+need, hand law, current law), physics (the ``mj_step`` calls) and other (the rest of the wall
+time: the environment's sensing and monitors, the log, the motion profiles, model build and
+planning). The baseline, measured in the same run, is the physics-only real-time factor of the
+same world (``mj_step`` alone with the command held): the episode's RTF is printed as a fraction
+of it. Target: >= 5x real time with perception in both modes.
 
-    python benchmarks/bench_task.py                 # RTF + control step (egg)
-    python benchmarks/bench_task.py --quick         # smoke test (fewer training scenes)
+    python benchmarks/bench_task.py                 # RTF + control step (egg, both modes)
+    python benchmarks/bench_task.py --quick         # smoke test (fewer training scenes, one repeat)
     python benchmarks/bench_task.py --trials 100    # + success rate with / without tactile
     python benchmarks/bench_task.py --trials 100 --task ketchup --workers 2
 """
@@ -19,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import tempfile
 import time
@@ -32,6 +37,7 @@ from ks_cli.cli import main as ks_main  # noqa: E402
 from ks_cli.config import load_hand  # noqa: E402
 from ks_cli.control.synergy import reference_from_model  # noqa: E402
 from ks_cli.io.classifier import load_classifier  # noqa: E402
+from ks_cli.io.motor_model import load_motor_model  # noqa: E402
 from ks_cli.io.synergy_model import load_synergy_model  # noqa: E402
 from ks_cli.sim.task_config import load_task_config  # noqa: E402
 from ks_cli.tasks.rollout import EpisodeOptions, run_episode, run_trials  # noqa: E402
@@ -49,38 +55,64 @@ def _quiet(argv: list[str]) -> None:
         raise SystemExit(f"ks {' '.join(argv)} failed with exit code {code}")
 
 
-def build_inputs(folder: Path, scenes: int) -> tuple[Path, Path]:
+def build_inputs(folder: Path, scenes: int) -> tuple[Path, Path, Path]:
+    from ks_cli.commands._train import train_motor
+
     demos, model = folder / "demos.h5", folder / "model.h5"
-    sc, clf = folder / "scenes.h5", folder / "classifier.h5"
+    sc, clf, motor = folder / "scenes.h5", folder / "classifier.h5", folder / "motor.h5"
     if not model.exists():
         _quiet(["ingest", str(REPO / "sample_data" / "demos" / "csv"), "--out", str(demos), "--force"])
         _quiet(["fit", str(demos), "--out", str(model), "--force"])
     if not clf.exists():
         _quiet(["simulate-scenes", "--n", str(scenes), "--seed", "1", "--out", str(sc), "--force"])
         _quiet(["train-svm", str(sc), "--out", str(clf), "--force"])
-    return model, clf
+    if not motor.exists():
+        train_motor(motor, load_hand(), 0)
+    return model, clf, motor
 
 
-def episode_timing(task: str, model, clf, perception: bool, repeats: int) -> dict:
+def physics_only_rtf(task: str, actuation: str, seed: int, steps: int = 2000) -> float:
+    """Simulated seconds per wall second of ``mj_step`` alone in the episode's world (the robot at
+    home, the command held): the baseline the episode's real-time factor is compared with."""
+    import mujoco
+
+    from ks_cli.control.kinematics import PANDA_HOME
+    from ks_cli.tasks.rollout import build_env
+
+    hand = load_hand()
+    env, _ = build_env(load_task_config(task), hand, EpisodeOptions(seed=seed, actuation=actuation))
+    env.reset(PANDA_HOME, np.clip(hand.nominal, hand.lower, hand.upper), 0.2)
+    m, d = env.model, env.data
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        mujoco.mj_step(m, d, env.n_sub)
+    return steps * env.dt / (time.perf_counter() - t0)
+
+
+def episode_timing(task: str, model, clf, perception: bool, repeats: int, actuation: str = "position",
+                   network=None) -> dict:
     hand = load_hand()
     cfg = load_task_config(task)
     ref = reference_from_model(model, cfg.object.kind)
     best = None
-    for r in range(repeats):
+    for _ in range(repeats):   # the same seeded episode; the fastest run (the least disturbed by load)
         res = run_episode(cfg, hand, ref, clf if perception else None,
-                          EpisodeOptions(perception=perception, seed=r, log_rate=100.0))
+                          EpisodeOptions(perception=perception, seed=5, randomize=True, log_rate=100.0,
+                                         actuation=actuation, motor_network=network))
         if best is None or res.wall_time < best.wall_time:
             best = res
     res = best
     tm = res.timing
     steps = max(int(tm["steps"]), 1)
     other = res.wall_time - tm["perception"] - tm["controller"] - tm["physics"]
-    return {"success": res.success, "reason": res.reason, "sim_time_s": res.sim_time, "wall_time_s": res.wall_time,
-            "real_time_factor": res.real_time_factor, "perception_time_s": tm["perception"],
+    phys_rtf = physics_only_rtf(task, actuation, 5)
+    return {"actuation": actuation, "success": res.success, "reason": res.reason, "sim_time_s": res.sim_time,
+            "wall_time_s": res.wall_time, "real_time_factor": res.real_time_factor, "perception_time_s": tm["perception"],
             "perception_us_per_step": tm["perception"] / steps * 1e6,
             "controller_us_per_step": tm["controller"] / steps * 1e6, "physics_us_per_step": tm["physics"] / steps * 1e6,
             "other_us_per_step": other / steps * 1e6,
             "controller_vs_physics": tm["controller"] / max(tm["physics"], 1e-9), "control_steps": steps,
+            "physics_only_rtf": phys_rtf, "rtf_vs_physics_only": res.real_time_factor / phys_rtf,
             "grip_force_mean": res.metrics.get("grip_force_mean")}
 
 
@@ -99,12 +131,14 @@ def main() -> int:
         tmp = tempfile.TemporaryDirectory(prefix="bench_task_")
         work = Path(tmp.name)
     work.mkdir(parents=True, exist_ok=True)
-    model_p, clf_p = build_inputs(work, 20 if args.quick else 40)
+    model_p, clf_p, motor_p = build_inputs(work, 20 if args.quick else 40)
     model, clf = load_synergy_model(model_p), load_classifier(clf_p)
+    network = load_motor_model(motor_p, load_hand())[0]
     repeats = 1 if args.quick else 2
-    out: dict = {"task_timing": "egg"}
-    out["without_perception"] = episode_timing("egg", model, clf, False, repeats)
-    out["with_perception"] = episode_timing("egg", model, clf, True, repeats)
+    out: dict = {"task_timing": "egg", "load_average": os.getloadavg()[0]}
+    out["position_with_perception"] = episode_timing("egg", model, clf, True, repeats, "position")
+    out["current_with_perception"] = episode_timing("egg", model, clf, True, repeats, "current", network)
+    out["position_without_perception"] = episode_timing("egg", model, clf, False, 1, "position")
     if args.trials > 0:
         hand = load_hand()
         cfg = load_task_config(args.task)
@@ -119,13 +153,16 @@ def main() -> int:
     if args.json:
         print(json.dumps(out, indent=2, default=float))
     else:
-        for key in ("without_perception", "with_perception"):
+        print(f"load average at start: {out['load_average']:.2f} (2 cores)")
+        for key in ("position_with_perception", "current_with_perception", "position_without_perception"):
             v = out[key]
-            print(f"egg episode {key.replace('_', ' ')}: {v['sim_time_s']:.1f} s simulated in {v['wall_time_s']:.2f} s "
-                  f"-> real-time factor {v['real_time_factor']:.2f}x (target >= 5x); per {v['control_steps']} control "
-                  f"steps: perception {v['perception_us_per_step']:.0f} us, controller {v['controller_us_per_step']:.0f} "
-                  f"us, physics {v['physics_us_per_step']:.0f} us, other {v['other_us_per_step']:.0f} us "
-                  f"(controller / physics = {v['controller_vs_physics']:.2f}); success {v['success']}")
+            print(f"egg episode, {key.replace('_', ' ')}: {v['sim_time_s']:.1f} s simulated in {v['wall_time_s']:.2f} s "
+                  f"-> real-time factor {v['real_time_factor']:.2f}x (target >= 5x) = {v['rtf_vs_physics_only']:.3f} of "
+                  f"the physics-only RTF {v['physics_only_rtf']:.1f}x of the same world; per 2 ms control step "
+                  f"({v['control_steps']} steps): perception {v['perception_us_per_step']:.0f} us, controller "
+                  f"{v['controller_us_per_step']:.0f} us, physics {v['physics_us_per_step']:.0f} us, other "
+                  f"{v['other_us_per_step']:.0f} us (controller / physics = {v['controller_vs_physics']:.2f}); "
+                  f"success {v['success']}")
         for k, v in out.items():
             if k.startswith("trials_"):
                 print(f"{k}: success {v['successes']}/{v['n_trials']} = {v['success_rate']:.3f} "
