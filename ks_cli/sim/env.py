@@ -22,13 +22,17 @@ use after the episode. The controller never calls `truth`.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from ks_cli.config import HandConfig
+from ks_cli.control.grasp import friction_margin, to_contact_frames
+from ks_cli.control.ik import vec_norm
 from ks_cli.errors import KsError
+from ks_cli.sim.tactile import pad_contact_forces
 from ks_cli.world.catalogue import ObjectSpec
 
 #: Failure kinds of an episode (``summary.failures`` counts them).
@@ -155,14 +159,13 @@ class Monitors:
         d = self.env.data
         bad = sum(int(d.warning[w].number) for w in (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
                                                       mujoco.mjtWarning.mjWARN_BADQACC))
-        if bad or not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))) or np.max(np.abs(d.qvel)) > 1e4:
+        qvel = d.qvel
+        if bad or not (np.isfinite(d.qpos).all() and np.isfinite(qvel).all()) or np.abs(qvel).max() > 1e4:
             raise EpisodeFailure("unstable", f"unstable simulation (non-finite or diverging state at t = {d.time:.3f} s)")
 
     def check_contacts(self, phase: str, pad_forces: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
         """Breakage, drop and slip checks at the current state; ``pad_forces`` = `pad_contact_forces`
         of all five pads at this state."""
-        from ks_cli.control.grasp import friction_margin, to_contact_frames
-
         env = self.env
         m, d = env.model, env.data
         force = self.breakage.update(m, d)
@@ -181,16 +184,17 @@ class Monitors:
         normals = _surface_normals(m, d, env.obj_geom, points, d.xpos[env.obj_body])
         true = to_contact_frames(f_world, normals)
         mg = friction_margin(true, spec.friction)
-        if np.any(np.isfinite(mg)):
-            self.margins.append(float(np.nanmin(mg)))
-        slipping = bool(np.any(np.nan_to_num(mg, nan=1.0) < 0.0))
+        finite = np.isfinite(mg)
+        if finite.any():
+            self.margins.append(float(mg[finite].min()))   # np.nanmin, without its overhead
+        slipping = bool((mg < 0.0).any())                  # NaN (no contact) compares False
         if slipping and not self._slipping:
             self.slip_events += 1
         self._slipping = slipping
         self.held_forces.append(true[:, 0].copy())
         Rp = d.site_xmat[env.h.palm_site].reshape(3, 3)
         rel = Rp.T @ (d.xpos[env.obj_body] - d.site_xpos[env.h.palm_site])
-        moved = float(np.linalg.norm(rel - self.obj_in_palm))
+        moved = vec_norm(rel - self.obj_in_palm)
         if moved > env.params.drop_height:
             self.dropped = True
             raise EpisodeFailure("dropped", f"{env.scene.object_name} dropped during '{phase}' at t = {d.time:.2f} s "
@@ -291,11 +295,7 @@ class SimEnv:
 
     def step(self, cmd: Command, phase: str = "") -> Observation:
         """Apply ``cmd`` for one control period, run the monitors, return the new observation."""
-        import time
-
         import mujoco
-
-        from ks_cli.sim.tactile import pad_contact_forces
 
         m, d = self.model, self.data
         self.h.set_arm_ctrl(d, cmd.arm_q)

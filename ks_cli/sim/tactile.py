@@ -21,6 +21,7 @@ Gaussian noise (``noise_std_n`` per axis), clipped to ``+-range_n``, and held un
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from typing import Any
 
@@ -191,8 +192,8 @@ class TactileArray:
                 else:
                     break
             noisy = value + (self._rng.normal(0.0, self.noise_std_n, value.shape) if self.noise_std_n > 0 else 0.0)
-            self.reading = np.clip(noisy, -self.range_n, self.range_n)
+            self.reading = np.minimum(np.maximum(noisy, -self.range_n), self.range_n)   # np.clip's numbers
             self.sample_time = t
             period = 1.0 / self.rate_hz
-            self._next = self._next + period if np.isfinite(self._next) and self._next + period > t else t + period
+            self._next = self._next + period if math.isfinite(self._next) and self._next + period > t else t + period
         return self.reading.copy()

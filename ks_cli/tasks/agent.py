@@ -11,7 +11,7 @@ phases through `move`, `hold_for`, `grasp` and `release`.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -51,6 +51,7 @@ class Move:
     q1: np.ndarray
     duration: float
     offset: np.ndarray | None = None
+    _ends: tuple[np.ndarray, np.ndarray] | None = field(default=None, init=False, repr=False)
 
     def at(self, t: float) -> tuple[np.ndarray, np.ndarray, float]:
         u = t / max(self.duration, MIN_JERK_EPS)
@@ -58,8 +59,10 @@ class Move:
         R = matrix_from_quat_wxyz(slerp_quat(self.q0, self.q1, s))
         if self.offset is None:
             return self.p0 + s * (self.p1 - self.p0), R, u
-        c0 = self.p0 + matrix_from_quat_wxyz(self.q0) @ self.offset
-        c1 = self.p1 + matrix_from_quat_wxyz(self.q1) @ self.offset
+        if self._ends is None:   # the object centre's end points, the same every step of the move
+            self._ends = (self.p0 + matrix_from_quat_wxyz(self.q0) @ self.offset,
+                          self.p1 + matrix_from_quat_wxyz(self.q1) @ self.offset)
+        c0, c1 = self._ends
         return c0 + s * (c1 - c0) - R @ self.offset, R, u
 
     def accel(self, t: float) -> np.ndarray:
