@@ -438,20 +438,39 @@ def fingertip_frames_jacobian(hand: HandConfig, theta: np.ndarray,
 
 
 def _tip_jacobian(geom: HandGeometry, frames: list[list[np.ndarray]], n_joints: int) -> np.ndarray:
-    J = np.zeros((5, 3, n_joints))
-    for f, (chain, fr) in enumerate(zip(geom.chains, frames)):
-        fr = np.array(fr)  # (L, 4, 4)
-        p = fr[-1, :3, :3] @ geom.pad_point[f] + fr[-1, :3, 3]
-        axes = np.array([link.axis for link in chain])
-        w = np.einsum("lij,lj->li", fr[:, :3, :3], axes)
-        d = p - fr[:, :3, 3]
-        cols = np.empty_like(w)   # np.cross(w, d), its arithmetic written out (np.cross's overhead dominates)
-        cols[:, 0] = w[:, 1] * d[:, 2] - w[:, 2] * d[:, 1]
-        cols[:, 1] = w[:, 2] * d[:, 0] - w[:, 0] * d[:, 2]
-        cols[:, 2] = w[:, 0] * d[:, 1] - w[:, 1] * d[:, 0]
-        for link, col in zip(chain, cols):
-            J[f, :, link.actuator] += link.coeff * col
-    return J
+    """The pad-point Jacobian (5, 3, J) from the link frames: every link's column ``w x (p - o)``
+    at once (stacked products, element-wise cross), summed into its actuator in link order."""
+    finger, axes, acts, coeffs = _jacobian_consts(geom)
+    fr = np.array([T for chain in frames for T in chain])            # (L, 4, 4), all links
+    last = np.array([chain[-1] for chain in frames])                  # (5, 4, 4), the distal links
+    tips = np.matmul(last[:, :3, :3], geom.pad_point[:, :, None])[:, :, 0] + last[:, :3, 3]
+    w = np.einsum("lij,lj->li", fr[:, :3, :3], axes)
+    d = tips[finger] - fr[:, :3, 3]
+    cols = np.empty_like(w)   # np.cross(w, d), its arithmetic written out (np.cross's overhead dominates)
+    cols[:, 0] = w[:, 1] * d[:, 2] - w[:, 2] * d[:, 1]
+    cols[:, 1] = w[:, 2] * d[:, 0] - w[:, 0] * d[:, 2]
+    cols[:, 2] = w[:, 0] * d[:, 1] - w[:, 1] * d[:, 0]
+    J = np.zeros((5, n_joints, 3))
+    np.add.at(J, (finger, acts), coeffs[:, None] * cols)   # unbuffered: in link order, as a loop adds
+    return J.transpose(0, 2, 1).copy()
+
+
+_JAC_CONSTS: dict[int, tuple[HandGeometry, tuple[np.ndarray, ...]]] = {}
+
+
+def _jacobian_consts(geom: HandGeometry) -> tuple[np.ndarray, ...]:
+    """Per link of all chains (finger order): finger index, joint axis, actuator, coupling."""
+    hit = _JAC_CONSTS.get(id(geom))
+    if hit is not None and hit[0] is geom:
+        return hit[1]
+    links = [(f, link) for f, chain in enumerate(geom.chains) for link in chain]
+    consts = (np.array([f for f, _ in links], dtype=int), np.array([link.axis for _, link in links], dtype=float),
+              np.array([link.actuator for _, link in links], dtype=int),
+              np.array([link.coeff for _, link in links], dtype=float))
+    if len(_JAC_CONSTS) > 64:
+        _JAC_CONSTS.clear()
+    _JAC_CONSTS[id(geom)] = (geom, consts)
+    return consts
 
 
 def tcp_in_palm(hand: HandConfig, geom: HandGeometry | None = None) -> np.ndarray:
