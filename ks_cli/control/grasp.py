@@ -256,6 +256,6 @@ class GripRegulator:
         if strongest > ceiling:            # about to damage the object: back off hard
             err = min(err, 4.0 * (ceiling - strongest))
         self.grip_ = level
-        ds = np.clip(c.gain * err, -c.max_rate, c.max_rate) * dt
+        ds = min(max(c.gain * err, -c.max_rate), c.max_rate) * dt   # np.clip's number
         self.s = float(self.s + ds)
         return self.s

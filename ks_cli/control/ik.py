@@ -44,14 +44,15 @@ def rotation_error(R_current: np.ndarray, R_target: np.ndarray) -> np.ndarray:
 
 def slerp_quat(q0: np.ndarray, q1: np.ndarray, u: float) -> np.ndarray:
     """Spherical interpolation between unit quaternions (w, x, y, z) at ``u`` in [0, 1]."""
-    q0 = np.asarray(q0, dtype=float) / np.linalg.norm(q0)
-    q1 = np.asarray(q1, dtype=float) / np.linalg.norm(q1)
+    q0 = np.asarray(q0, dtype=float)
+    q1 = np.asarray(q1, dtype=float)
+    q0, q1 = q0 / vec_norm(q0), q1 / vec_norm(q1)
     d = float(np.dot(q0, q1))
     if d < 0:
         q1, d = -q1, -d
     if d > 0.9995:
         q = q0 + u * (q1 - q0)
-        return q / np.linalg.norm(q)
+        return q / vec_norm(q)
     th = np.arccos(d)
     return (np.sin((1 - u) * th) * q0 + np.sin(u * th) * q1) / np.sin(th)
 
