@@ -386,7 +386,10 @@ def fingertip_frames(hand: HandConfig, theta: np.ndarray, geom: HandGeometry | N
     """Pad frames in the palm frame, shape (5, 4, 4): origin at the pad point, axes of the
     distal phalanx (``x`` flexion axis, ``y`` along the phalanx, ``z`` the pad's outward normal)."""
     geom = geom or hand_geometry(hand)
-    frames = _chain_frames(geom, _check_theta(hand, theta))
+    return _tip_frames(geom, _chain_frames(geom, _check_theta(hand, theta)))
+
+
+def _tip_frames(geom: HandGeometry, frames: list[list[np.ndarray]]) -> np.ndarray:
     out = np.empty((5, 4, 4))
     for f, fr in enumerate(frames):
         T = fr[-1].copy()
@@ -422,18 +425,52 @@ def fingertip_jacobian(hand: HandConfig, theta: np.ndarray, geom: HandGeometry |
         the actuator torques balancing a force ``f_applied`` the pad exerts on an object.
     """
     geom = geom or hand_geometry(hand)
-    theta = _check_theta(hand, theta)
-    frames = _chain_frames(geom, theta)
-    J = np.zeros((5, 3, hand.n_joints))
-    for f, (chain, fr) in enumerate(zip(geom.chains, frames)):
-        fr = np.array(fr)  # (L, 4, 4)
-        p = fr[-1, :3, :3] @ geom.pad_point[f] + fr[-1, :3, 3]
-        axes = np.array([link.axis for link in chain])
-        w = np.einsum("lij,lj->li", fr[:, :3, :3], axes)
-        cols = np.cross(w, p - fr[:, :3, 3])
-        for link, col in zip(chain, cols):
-            J[f, :, link.actuator] += link.coeff * col
-    return J
+    return _tip_jacobian(geom, _chain_frames(geom, _check_theta(hand, theta)), hand.n_joints)
+
+
+def fingertip_frames_jacobian(hand: HandConfig, theta: np.ndarray,
+                              geom: HandGeometry | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """`fingertip_frames` and `fingertip_jacobian` at one posture from one pass over the chains
+    (the same numbers as the two calls; the current law needs both every control step)."""
+    geom = geom or hand_geometry(hand)
+    frames = _chain_frames(geom, _check_theta(hand, theta))
+    return _tip_frames(geom, frames), _tip_jacobian(geom, frames, hand.n_joints)
+
+
+def _tip_jacobian(geom: HandGeometry, frames: list[list[np.ndarray]], n_joints: int) -> np.ndarray:
+    """The pad-point Jacobian (5, 3, J) from the link frames: every link's column ``w x (p - o)``
+    at once (stacked products, element-wise cross), summed into its actuator in link order."""
+    finger, axes, acts, coeffs = _jacobian_consts(geom)
+    fr = np.array([T for chain in frames for T in chain])            # (L, 4, 4), all links
+    last = np.array([chain[-1] for chain in frames])                  # (5, 4, 4), the distal links
+    tips = np.matmul(last[:, :3, :3], geom.pad_point[:, :, None])[:, :, 0] + last[:, :3, 3]
+    w = np.einsum("lij,lj->li", fr[:, :3, :3], axes)
+    d = tips[finger] - fr[:, :3, 3]
+    cols = np.empty_like(w)   # np.cross(w, d), its arithmetic written out (np.cross's overhead dominates)
+    cols[:, 0] = w[:, 1] * d[:, 2] - w[:, 2] * d[:, 1]
+    cols[:, 1] = w[:, 2] * d[:, 0] - w[:, 0] * d[:, 2]
+    cols[:, 2] = w[:, 0] * d[:, 1] - w[:, 1] * d[:, 0]
+    J = np.zeros((5, n_joints, 3))
+    np.add.at(J, (finger, acts), coeffs[:, None] * cols)   # unbuffered: in link order, as a loop adds
+    return J.transpose(0, 2, 1).copy()
+
+
+_JAC_CONSTS: dict[int, tuple[HandGeometry, tuple[np.ndarray, ...]]] = {}
+
+
+def _jacobian_consts(geom: HandGeometry) -> tuple[np.ndarray, ...]:
+    """Per link of all chains (finger order): finger index, joint axis, actuator, coupling."""
+    hit = _JAC_CONSTS.get(id(geom))
+    if hit is not None and hit[0] is geom:
+        return hit[1]
+    links = [(f, link) for f, chain in enumerate(geom.chains) for link in chain]
+    consts = (np.array([f for f, _ in links], dtype=int), np.array([link.axis for _, link in links], dtype=float),
+              np.array([link.actuator for _, link in links], dtype=int),
+              np.array([link.coeff for _, link in links], dtype=float))
+    if len(_JAC_CONSTS) > 64:
+        _JAC_CONSTS.clear()
+    _JAC_CONSTS[id(geom)] = (geom, consts)
+    return consts
 
 
 def tcp_in_palm(hand: HandConfig, geom: HandGeometry | None = None) -> np.ndarray:

@@ -21,6 +21,7 @@ Gaussian noise (``noise_std_n`` per axis), clipped to ``+-range_n``, and held un
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from typing import Any
 
@@ -28,6 +29,7 @@ import numpy as np
 
 from ks_cli.config import HandConfig
 from ks_cli.errors import KsError
+from ks_cli.sim.contacts import contact_forces, contacts_touching
 
 
 def pad_contact_forces(model: Any, data: Any, pad_geoms: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -47,41 +49,34 @@ def pad_contact_forces(model: Any, data: Any, pad_geoms: np.ndarray) -> tuple[np
         Force-weighted mean contact point (m); the pad geom's centre when not in contact.
     n_contacts : int array, shape (P,)
     """
-    import mujoco
-
     pad_geoms = np.asarray(pad_geoms, dtype=int)
     P = pad_geoms.size
-    force = np.zeros((P, 3))
-    wpoint = np.zeros((P, 3))
-    wsum = np.zeros(P)
-    count = np.zeros(P, dtype=int)
-    ncon = data.ncon
-    if ncon:
-        con = data.contact
-        geom = con.geom[:ncon]
-        lut = np.full(model.ngeom, -1, dtype=int)
-        lut[pad_geoms] = np.arange(P)
-        k1, k2 = lut[geom[:, 0]], lut[geom[:, 1]]
-        hits = np.flatnonzero(((k1 >= 0) | (k2 >= 0)) & (con.efc_address[:ncon] >= 0))
-        if hits.size:
-            frames = con.frame[:ncon]
-            pos = con.pos[:ncon]
-            f6 = np.zeros(6)
-            for i in hits:  # a loop beats vectorising for the few contacts of five pads
-                mujoco.mj_contactForce(model, data, int(i), f6)
-                f_on_geom2 = frames[i].reshape(3, 3).T @ f6[:3]
-                w = abs(f6[0])
-                # a pad pushes with +f on geom2 when it is geom1, and receives +f when it is geom2
-                for k, sign in ((k1[i], 1.0), (k2[i], -1.0)):
-                    if k >= 0:
-                        force[k] += sign * f_on_geom2
-                        wpoint[k] += w * pos[i]
-                        wsum[k] += w
-                        count[k] += 1
+    hits = contacts_touching(data, {int(g): k for k, g in enumerate(pad_geoms.tolist())})
     point = data.geom_xpos[pad_geoms].copy()
+    if not hits:
+        return np.zeros((P, 3)), point, np.zeros(P, dtype=int)
+    index, f_on_geom2, normal = contact_forces(model, data, [h[0] for h in hits])
+    # sums in Python floats over the few pad contacts, in contact order (the same IEEE operations
+    # as numpy's element-wise ones, without their per-call cost)
+    fsum = [[0.0, 0.0, 0.0] for _ in range(P)]
+    psum = [[0.0, 0.0, 0.0] for _ in range(P)]
+    ws = [0.0] * P
+    cnt = [0] * P
+    pos = data.contact.pos[index].tolist()
+    for (_, _, _, k1, k2), f2, w, p in zip(hits, f_on_geom2.tolist(), np.abs(normal).tolist(), pos):
+        # a pad pushes with +f on geom2 when it is geom1, and receives +f when it is geom2
+        for k, sign in ((k1, 1.0), (k2, -1.0)):
+            if k >= 0:
+                fk, pk = fsum[k], psum[k]
+                for c in range(3):
+                    fk[c] += sign * f2[c]
+                    pk[c] += w * p[c]
+                ws[k] += w
+                cnt[k] += 1
+    wsum = np.array(ws)
     ok = wsum > 0
-    point[ok] = wpoint[ok] / wsum[ok, None]
-    return force, point, count
+    point[ok] = np.array(psum)[ok] / wsum[ok, None]
+    return np.array(fsum), point, np.array(cnt, dtype=int)
 
 
 def world_to_pad(data: Any, pad_geoms: np.ndarray, force_world: np.ndarray) -> np.ndarray:
@@ -197,8 +192,8 @@ class TactileArray:
                 else:
                     break
             noisy = value + (self._rng.normal(0.0, self.noise_std_n, value.shape) if self.noise_std_n > 0 else 0.0)
-            self.reading = np.clip(noisy, -self.range_n, self.range_n)
+            self.reading = np.minimum(np.maximum(noisy, -self.range_n), self.range_n)   # np.clip's numbers
             self.sample_time = t
             period = 1.0 / self.rate_hz
-            self._next = self._next + period if np.isfinite(self._next) and self._next + period > t else t + period
+            self._next = self._next + period if math.isfinite(self._next) and self._next + period > t else t + period
         return self.reading.copy()

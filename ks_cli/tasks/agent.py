@@ -11,14 +11,14 @@ phases through `move`, `hold_for`, `grasp` and `release`.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from ks_cli.config import HandConfig
 from ks_cli.control.grasp import RegulatorConfig, friction_margin, grip_weights
-from ks_cli.control.ik import dls_step, pose_error, slerp_quat
+from ks_cli.control.ik import dls_step, pose_error, slerp_quat, vec_norm
 from ks_cli.control.mapping import FINGER_ORDER, default_fingertips, default_pad_normals, map_grasp, posture
 from ks_cli.control.synergy import (
     ObjectPrior,
@@ -51,6 +51,7 @@ class Move:
     q1: np.ndarray
     duration: float
     offset: np.ndarray | None = None
+    _ends: tuple[np.ndarray, np.ndarray] | None = field(default=None, init=False, repr=False)
 
     def at(self, t: float) -> tuple[np.ndarray, np.ndarray, float]:
         u = t / max(self.duration, MIN_JERK_EPS)
@@ -58,8 +59,10 @@ class Move:
         R = matrix_from_quat_wxyz(slerp_quat(self.q0, self.q1, s))
         if self.offset is None:
             return self.p0 + s * (self.p1 - self.p0), R, u
-        c0 = self.p0 + matrix_from_quat_wxyz(self.q0) @ self.offset
-        c1 = self.p1 + matrix_from_quat_wxyz(self.q1) @ self.offset
+        if self._ends is None:   # the object centre's end points, the same every step of the move
+            self._ends = (self.p0 + matrix_from_quat_wxyz(self.q0) @ self.offset,
+                          self.p1 + matrix_from_quat_wxyz(self.q1) @ self.offset)
+        c0, c1 = self._ends
         return c0 + s * (c1 - c0) - R @ self.offset, R, u
 
     def accel(self, t: float) -> np.ndarray:
@@ -351,7 +354,7 @@ class Agent:
         env, ctrl = self.env, self.ctrl
         pc, Rc, J = env.palm_fk(self.q_cmd)
         err = pose_error(pc, Rc, p_t, R_t)
-        ep_n, er_n = float(np.linalg.norm(err[:3])), float(np.linalg.norm(err[3:]))
+        ep_n, er_n = vec_norm(err[:3]), vec_norm(err[3:])
         if ep_n > 0.03 or er_n > 0.3:
             raise EpisodeFailure("unreachable", f"arm cannot follow the '{phase}' motion (tracking error "
                                  f"{ep_n * 1000:.0f} mm, {np.degrees(er_n):.0f} deg)")
