@@ -39,11 +39,58 @@ def load_toml(path: str | Path) -> dict[str, Any]:
 
 
 @dataclass(frozen=True)
+class ServoConfig:
+    """``hand.toml`` ``[servo]``: the finger joints' position loop (the MuJoCo position servos, or
+    the joint-space loop written as motor currents before contact).
+
+    kp : stiffness (N m / rad), > 0.      kv : damping (N m s / rad), >= 0.
+    joint_damping : passive joint damping (N m s / rad), >= 0.
+    armature : reflected rotor inertia (kg m^2), >= 0.
+    """
+
+    kp: float = 2.0
+    kv: float = 0.02
+    joint_damping: float = 0.01
+    armature: float = 0.0002
+
+
+#: Valid ranges [lo, hi] of the ``[servo]`` keys (lo exclusive for kp, inclusive otherwise).
+SERVO_RANGES: dict[str, tuple[float, float]] = {"kp": (0.0, 100.0), "kv": (0.0, 10.0), "joint_damping": (0.0, 10.0),
+                                                "armature": (0.0, 0.1)}
+
+
+def parse_servo(table: Any, source: str | Path) -> ServoConfig:
+    """`ServoConfig` from the ``[servo]`` table: unknown keys, non-numbers and values out of
+    `SERVO_RANGES` are a `KsError` naming the file and the key; missing keys take the defaults."""
+    if table is None:
+        return ServoConfig()
+    if not isinstance(table, dict):
+        raise KsError("hand config [servo] must be a table", source)
+    unknown = sorted(set(table) - set(SERVO_RANGES))
+    if unknown:
+        raise KsError(f"hand config [servo] has unknown key(s) {', '.join(unknown)} (allowed: "
+                      f"{', '.join(SERVO_RANGES)})", source)
+    vals: dict[str, float] = {}
+    for key, (lo, hi) in SERVO_RANGES.items():
+        if key not in table:
+            continue
+        v = table[key]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+            raise KsError(f"hand config [servo] {key} must be a finite number, got {v!r}", source)
+        v = float(v)
+        if not ((lo < v if key == "kp" else lo <= v) and v <= hi):
+            bound = f"in ({lo:g}, {hi:g}]" if key == "kp" else f"in [{lo:g}, {hi:g}]"
+            raise KsError(f"hand config [servo] {key} = {v:g} is out of range (must be {bound})", source)
+        vals[key] = v
+    return ServoConfig(**vals)
+
+
+@dataclass(frozen=True)
 class HandConfig:
     """The hand: joint names, limits (rad), nominal posture theta_0 (rad) and link sizes (m).
 
-    ``raw`` keeps every table of the TOML file (palm, fingers, thumb, actuation, tactile) for the
-    simulated hand.
+    ``servo`` is the parsed ``[servo]`` table (`ServoConfig`); ``raw`` keeps every table of the
+    TOML file (palm, fingers, thumb, actuation, tactile) for the simulated hand.
     """
 
     name: str
@@ -54,6 +101,7 @@ class HandConfig:
     coupling: float
     source: str
     raw: dict[str, Any] = field(repr=False, compare=False)
+    servo: ServoConfig = field(default_factory=ServoConfig)
 
     @property
     def n_joints(self) -> int:
@@ -108,4 +156,5 @@ def load_hand(path: str | Path | None = None) -> HandConfig:
         coupling=float(raw.get("coupling", 1.0)),
         source=str(path),
         raw=raw,
+        servo=parse_servo(raw.get("servo"), path),
     )

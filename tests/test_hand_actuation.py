@@ -27,8 +27,7 @@ def hand():
 
 
 def _servo_gains(hand):
-    sv = hand.raw["servo"]
-    return float(sv["kp"]), float(sv["kv"])
+    return hand.servo.kp, hand.servo.kv
 
 
 def test_current_gives_the_formula_torque_and_is_limited(hand):

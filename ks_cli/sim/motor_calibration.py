@@ -47,8 +47,7 @@ def generate_calibration(hand: HandConfig, *, n_samples: int = 400, seed: int = 
     if n_samples < 1:
         raise KsError(f"n_samples must be >= 1, got {n_samples}")
     params = motor_params(hand)
-    servo = hand.raw.get("servo", {})
-    kp, kv = float(servo.get("kp", 2.0)), float(servo.get("kv", 0.02))
+    kp, kv = hand.servo.kp, hand.servo.kv
     tact_cfg = hand.raw.get("tactile", {})
     if noise_std_n is None:
         noise_std_n = float(tact_cfg.get("noise_std", 0.02))

@@ -170,18 +170,8 @@ HAND_ACTUATIONS = ("position", "current")
 def _servo(hand: HandConfig) -> dict[str, Any]:
     from ks_cli.control.motor import motor_params
 
-    servo = hand.raw.get("servo", {})
-    try:
-        out: dict[str, Any] = {
-            "kp": float(servo.get("kp", 2.0)),
-            "kv": float(servo.get("kv", 0.02)),
-            "damping": float(servo.get("joint_damping", 0.01)),
-            "armature": float(servo.get("armature", 0.0002)),
-        }
-    except (TypeError, ValueError):
-        raise KsError("hand config [servo] has a non-numeric value", hand.source) from None
-    if out["kp"] <= 0 or min(out["kv"], out["damping"], out["armature"]) < 0:
-        raise KsError("hand config [servo] values must be positive", hand.source)
+    sv = hand.servo   # parsed and range-checked by ks_cli.config.load_hand
+    out: dict[str, Any] = {"kp": sv.kp, "kv": sv.kv, "damping": sv.joint_damping, "armature": sv.armature}
     mp = motor_params(hand)
     out["torque_per_amp"] = mp.torque_per_amp
     out["imax"] = mp.current_limit

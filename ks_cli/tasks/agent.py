@@ -114,9 +114,8 @@ class Agent:
             from ks_cli.control.current_law import CurrentLaw
             from ks_cli.control.motor import motor_params
 
-            sv = hand.raw.get("servo", {})
-            self.current_law = CurrentLaw(hand, motor_params(hand), self.grasp_idx, kp=float(sv.get("kp", 2.0)),
-                                          kv=float(sv.get("kv", 0.02)), network=options.motor_network)
+            self.current_law = CurrentLaw(hand, motor_params(hand), self.grasp_idx, kp=hand.servo.kp,
+                                          kv=hand.servo.kv, network=options.motor_network)
 
     # ------------------------------------------------------------------ kinematics
     def ik_to(self, p: np.ndarray, R: np.ndarray, q0: np.ndarray, iters: int = 300) -> np.ndarray:
@@ -153,7 +152,7 @@ class Agent:
                                       pad_normals=default_pad_normals(hand), fingers=cfg.grasp.fingers,
                                       e_prior=ref.e_grasp)
         # squeeze beyond which the finger servos saturate (torque limit / stiffness)
-        kp = float(hand.raw.get("servo", {}).get("kp", 2.0))
+        kp = hand.servo.kp
         dtheta = np.abs(ref.E @ mp.squeeze_direction) / max(mp.aperture_rate, 1e-9)   # rad per m, per joint
         s_max = float(0.9 * np.min(hand_torque_limit(hand) / kp / np.maximum(dtheta, 1e-9)))
         clearance = 0.025 if self.style == "top" else 0.03
