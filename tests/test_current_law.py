@@ -48,10 +48,20 @@ def test_sensed_force_error_is_integrated():
     hand = load_hand()
     law = CurrentLaw(hand, motor_params(hand), np.array([0, 1, 2]), kp=2.0, kv=0.02, integral_gain=2.0)
     theta = np.clip(hand.nominal, hand.lower, hand.upper)
-    for _ in range(10):   # the pads sense 1 N less than commanded: the command grows
-        law.force(np.array([2.0, 1.0, 1.0]), np.array([1.0, 0.0, 0.0]), theta, theta, np.zeros(6), 0.01)
-    np.testing.assert_allclose(law.force_error_, [1.0, 1.0, 1.0])
-    np.testing.assert_allclose(law.correction, [0.2, 0.2, 0.2], atol=1e-12)
+    for _ in range(10):   # the touching pads sense 1 N less than commanded: their command grows
+        law.force(np.array([2.0, 1.0, 1.0]), np.array([1.0, 0.5, 0.0]), theta, theta, np.zeros(6), 0.01)
+    np.testing.assert_allclose(law.force_error_, [1.0, 0.5, 1.0])
+    # the middle pad does not touch (0 N < contact_threshold): its error is not integrated (no wind-up)
+    np.testing.assert_allclose(law.correction, [0.2, 0.1, 0.0], atol=1e-12)
+
+
+def test_opposing_share_goes_to_the_touching_pads():
+    hand = load_hand()
+    law = CurrentLaw(hand, motor_params(hand), np.array([0, 1, 2]), kp=2.0, kv=0.02)
+    f = law.desired_forces(1.5, np.full(3, 0.5), np.array([1.4, 1.2, 0.01]))   # the middle pad misses
+    np.testing.assert_allclose(f, [1.5, 1.5, 0.0])                            # index balances the thumb
+    f = law.desired_forces(1.5, np.full(3, 0.5), np.array([0.0, 0.0, 0.0]))    # nothing touches yet
+    np.testing.assert_allclose(f, [1.5, 0.75, 0.75])
 
 
 def test_network_forward_pass_equals_predict():

@@ -93,11 +93,11 @@ def run_task(
                                                           "disturbance; not part of the default trials)."),
     kernel: str = typer.Option("cauchy", "--kernel", help="KMP kernel of the synergy reference: cauchy (the paper's), "
                                                           "gaussian or exponential. Default: cauchy."),
-    actuation: str = typer.Option("position", "--actuation", help="Finger actuators: position (joint position "
-                                                                   "servos) or current (DC motors: position loop as "
-                                                                   "currents before contact, Eq. 11 forces -> currents "
-                                                                   "through --motor-model's network after; analytic "
-                                                                   "J_h K_m I without one). Default: position."),
+    actuation: str = typer.Option("current", "--actuation", help="Finger actuators: current (DC motors, the "
+                                                                  "paper's: position loop as currents before contact, "
+                                                                  "Eq. 11 forces -> currents through --motor-model's "
+                                                                  "network after; analytic J_h K_m I without one) or "
+                                                                  "position (joint position servos). Default: current."),
     workers: int = typer.Option(1, "--workers", help="Parallel processes for --trials (joblib). Default: 1."),
     scheduler: Optional[str] = scheduler_option(),
     resume: bool = resume_option(),

@@ -10,7 +10,11 @@
   without a network and the check beside it (`analytic_`). The network's error enters the loop:
   the commanded force is the target plus the integral of the sensed force error, so a network
   that under- or over-predicts is corrected by touch, and ``force_error_`` (target minus sensed
-  normal force, N) is what the episode reports.
+  normal force, N) is what the episode reports. The integral runs only on the pads that touch
+  (sensed normal force above ``contact_threshold``): a pad that does not touch senses 0 N, and
+  integrating its error would wind its command up to the clamp, which arrives as a force spike
+  when the pad does touch (the crushed grapes of the first current-driven trials). For the same
+  reason the opposing share of the grip target goes to the opposing pads that touch.
 * The joints of the fingers that do not grasp stay on the position loop; the grasping joints
   add a soft position loop (``impedance`` x the gains) about the reference posture on the
   object's surface (without the squeeze), which keeps the fingers from rolling around it.
@@ -37,13 +41,15 @@ class CurrentLaw:
     """Hand currents from the hand law's posture (position loop) or desired forces (network)."""
 
     def __init__(self, hand: HandConfig, params: MotorParams, grasp_idx: np.ndarray, *, kp: float, kv: float,
-                 network: Any = None, integral_gain: float = 2.0, impedance: float = 0.5) -> None:
+                 network: Any = None, integral_gain: float = 2.0, impedance: float = 0.5,
+                 contact_threshold: float = 0.15) -> None:
         self.hand, self.params, self.kp, self.kv, self.network = hand, params, float(kp), float(kv), network
         self.grasp_idx = np.asarray(grasp_idx, dtype=int)
         acts = finger_actuators(hand)
         self.force_joints = np.array(sorted({int(a) for f in self.grasp_idx for a in acts[f]}), dtype=int)
         self.ki = float(integral_gain)
         self.impedance = float(impedance)
+        self.contact_threshold = float(contact_threshold)
         self.correction = np.zeros(len(self.grasp_idx))
         self.analytic_ = np.zeros(hand.n_joints)
         self.network_ = np.zeros(hand.n_joints)
@@ -73,13 +79,23 @@ class CurrentLaw:
     def position(self, theta_ref: np.ndarray, theta: np.ndarray, theta_dot: np.ndarray) -> np.ndarray:
         return position_loop_currents(theta_ref, theta, theta_dot, kp=self.kp, kv=self.kv, params=self.params)
 
-    def desired_forces(self, grip_target: float, weights: np.ndarray) -> np.ndarray:
+    def desired_forces(self, grip_target: float, weights: np.ndarray,
+                       sensed_normal: np.ndarray | None = None) -> np.ndarray:
         """Per-grasp-finger normal forces (n,) that make the grip force ``grip_target``: the thumb
-        carries it, the opposing fingers share it equally."""
+        carries it, the opposing fingers share it equally - those that touch (sensed normal force
+        above ``contact_threshold``) when ``sensed_normal`` is given and any opposing pad touches,
+        so that the opposing side balances the thumb; a pad that does not touch gets 0 N and
+        closes on its soft position loop."""
         n = len(self.grasp_idx)
         if n == 0:
             return np.zeros(0)
-        f = np.full(n, grip_target / max(n - 1, 1))
+        share = np.ones(n - 1, dtype=bool)
+        if sensed_normal is not None and n > 1:
+            touching = np.asarray(sensed_normal, dtype=float)[1:] > self.contact_threshold
+            if touching.any():
+                share = touching
+        f = np.zeros(n)
+        f[1:][share] = grip_target / max(int(share.sum()), 1)
         f[0] = grip_target
         return f
 
@@ -87,8 +103,11 @@ class CurrentLaw:
               theta_dot: np.ndarray, dt: float) -> np.ndarray:
         """Currents (J,) (A): the network (or analytic) currents of the commanded pad forces on the
         grasping fingers' joints, the position loop on the others."""
-        self.force_error_ = np.asarray(f_desired, dtype=float) - np.asarray(sensed_normal, dtype=float)
-        self.correction = np.clip(self.correction + self.ki * self.force_error_ * dt, -2.0, 2.0)
+        sensed = np.asarray(sensed_normal, dtype=float)
+        self.force_error_ = np.asarray(f_desired, dtype=float) - sensed
+        touching = sensed > self.contact_threshold      # anti-windup: integrate only where the pad touches
+        self.correction = np.clip(self.correction + self.ki * np.where(touching, self.force_error_, 0.0) * dt,
+                                  -2.0, 2.0)
         f_cmd = np.maximum(np.asarray(f_desired, dtype=float) + self.correction, 0.0)
         readings = np.zeros((5, 3))
         readings[self.grasp_idx, 0] = f_cmd                 # pad frame: [normal, t1, t2]

@@ -194,6 +194,7 @@ class RandomizeConfig:
     disturbance_duration: float  # s
     size: float = 0.0         # relative, uniform +- on every length of the object (optional key)
     force_limit: tuple[float, float] = (0.0, 0.0)   # N, break limit ~ U(lo, hi); (0, 0): the catalogue's force_limit_range
+    stiffness: float = 0.0    # relative, uniform +- on the object's contact stiffness (optional key)
 
 
 @dataclass(frozen=True)
@@ -347,7 +348,8 @@ def parse_task_config(raw: dict[str, Any], source: str = "<config>") -> TaskConf
                           disturbance=s.num("disturbance", lo=0.0, hi=20.0),
                           disturbance_duration=s.num("disturbance_duration", lo=0.0, hi=2.0),
                           size=s.num("size", lo=0.0, hi=0.3, optional=True, default=0.0),
-                          force_limit=s.vector("force_limit", 2, optional=True, default=(0.0, 0.0)))
+                          force_limit=s.vector("force_limit", 2, optional=True, default=(0.0, 0.0)),
+                          stiffness=s.num("stiffness", lo=0.0, hi=0.75, optional=True, default=0.0))
     if rnd.force_limit[0] > rnd.force_limit[1] or rnd.force_limit[0] < 0:
         raise KsError(f"task config [randomize] 'force_limit' must be [lo, hi] with 0 <= lo <= hi, got "
                       f"{list(rnd.force_limit)}", path)

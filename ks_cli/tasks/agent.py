@@ -76,7 +76,7 @@ class AgentOptions:
     log_rate: float = 100.0
     open_loop_squeeze: float | None = None   # --no-tactile squeeze (m); None: the config's
     kernel: str = "cauchy"
-    actuation: str = "position"   # "current": the hand's motors take currents (`ks_cli.control.current_law`)
+    actuation: str = "current"   # the hand's motors take currents (`ks_cli.control.current_law`); "position": servos
     motor_network: Any = None     # the calibrated ForceToCurrentMLP (None: the analytic J_h K_m I)
 
 
@@ -373,7 +373,7 @@ class Agent:
         if self.current_law is not None:
             law, obs = self.current_law, self.obs
             if ctrl is not None and self.opt.tactile and ctrl.mode in ("grip", "hold", "pour"):
-                f_des = law.desired_forces(ctrl.regulator.target_, self.grip_w)
+                f_des = law.desired_forces(ctrl.regulator.target_, self.grip_w, self.contact[:, 0])
                 surface = posture(ctrl.e_cmd - ctrl.squeeze_e(ctrl.s), self.ref.E, self.ref.theta0, self.hand.lower,
                                   self.hand.upper)   # the reference posture on the surface, no squeeze
                 current = law.force(f_des, self.contact[:, 0], surface, obs.hand_q, obs.hand_qdot, env.dt)

@@ -43,6 +43,7 @@ class Variation:
     size_scale: float = 1.0
     force_limit: float | None = None
     noise_scale: float = 1.0
+    stiffness_scale: float = 1.0
     disturbance: np.ndarray | None = None
     disturbance_delay: float = 0.0
 
@@ -68,8 +69,11 @@ def sample_variation(cfg: TaskConfig, rng: np.random.Generator, *, disturb: bool
         limit = float(rng.uniform(lo, hi))
     else:                                          # the catalogue's literature range (docs/simulation.md)
         limit = sample_force_limit(CATALOGUE[cfg.object.kind], rng)
+    # drawn last, and only when randomised, so that the other draws of a seed stay what they were
+    stiff = 1.0 + float(rng.uniform(-r.stiffness, r.stiffness)) if r.stiffness > 0 else 1.0
     return Variation(dxy=(float(dxy[0]), float(dxy[1])), dyaw=dyaw, target_dxy=(float(tdxy[0]), float(tdxy[1])), mass_scale=mass, friction_scale=fric, size_scale=size,
-                     force_limit=limit, noise_scale=noise, disturbance=push, disturbance_delay=delay)
+                     force_limit=limit, noise_scale=noise, stiffness_scale=stiff, disturbance=push,
+                     disturbance_delay=delay)
 
 
 def scaled_spec(spec: ObjectSpec, scale: float) -> ObjectSpec:
@@ -124,7 +128,7 @@ class Task(ABC):
                          target_pos=np.array([tx + v.target_dxy[0], ty + v.target_dxy[1], TABLE_HEIGHT + tspec.half_height]),
                          target_yaw=float(np.deg2rad(cfg.target.yaw_deg)), object_body_xml=body, mechanism=mech,
                          disturbance=v.disturbance, disturbance_delay=v.disturbance_delay,
-                         disturbance_duration=r.disturbance_duration)
+                         disturbance_duration=r.disturbance_duration, object_stiffness=v.stiffness_scale)
 
     # ---------------------------------------------------------------- the parts a task defines
     def hand_via_points(self, agent: Any) -> list[tuple[float, np.ndarray]]:

@@ -48,7 +48,7 @@ class EpisodeOptions:
     kernel: str = "cauchy"        # KMP kernel of the synergy reference (--kernel)
     open_loop_squeeze: float | None = None   # --no-tactile squeeze (m); None: the config's
     video_dir: str | None = None  # PNG frames here (needs an OpenGL context, e.g. MUJOCO_GL=egl)
-    actuation: str = "position"   # "current": current-driven finger motors (--actuation current)
+    actuation: str = "current"   # current-driven finger motors (the paper); "position": joint position servos
     motor_network: Any = None     # ForceToCurrentMLP used in the loop (--motor-model); None: analytic
 
 
