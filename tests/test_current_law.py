@@ -48,11 +48,21 @@ def test_sensed_force_error_is_integrated():
     hand = load_hand()
     law = CurrentLaw(hand, motor_params(hand), np.array([0, 1, 2]), kp=2.0, kv=0.02, integral_gain=2.0)
     theta = np.clip(hand.nominal, hand.lower, hand.upper)
-    for _ in range(10):   # the touching pads sense 1 N less than commanded: their command grows
-        law.force(np.array([2.0, 1.0, 1.0]), np.array([1.0, 0.5, 0.0]), theta, theta, np.zeros(6), 0.01)
-    np.testing.assert_allclose(law.force_error_, [1.0, 0.5, 1.0])
-    # the middle pad does not touch (0 N < contact_threshold): its error is not integrated (no wind-up)
-    np.testing.assert_allclose(law.correction, [0.2, 0.1, 0.0], atol=1e-12)
+    for _ in range(10):   # the pads sense 0.5 N of grip less than desired: the command grows
+        law.force(np.array([2.0, 1.0, 1.0]), np.array([1.5, 0.5, 1.0]), theta, theta, np.zeros(6), 0.01)
+    np.testing.assert_allclose(law.force_error_, [0.5, 0.5, 0.0])
+    # one integral of the grip error (0.5 N x gain 2 x 0.1 s = 0.1 N), shared as the desired forces are
+    assert law.grip_correction == pytest.approx(0.1)
+    np.testing.assert_allclose(law.correction, [0.1, 0.05, 0.05], atol=1e-12)
+
+
+def test_no_integration_without_the_pinch():
+    hand = load_hand()
+    law = CurrentLaw(hand, motor_params(hand), np.array([0, 1, 2]), kp=2.0, kv=0.02, integral_gain=2.0)
+    theta = np.clip(hand.nominal, hand.lower, hand.upper)
+    for _ in range(10):   # only the thumb touches: no wind-up before the opposing pads touch
+        law.force(np.array([2.0, 1.0, 1.0]), np.array([1.0, 0.0, 0.0]), theta, theta, np.zeros(6), 0.01)
+    assert law.grip_correction == 0.0
 
 
 def test_opposing_share_goes_to_the_touching_pads():

@@ -8,13 +8,17 @@
   (`ks_cli.control.motor.ForceToCurrentMLP`, the paper's Fig. 2c), inside the loop at the control
   rate. The analytic ``I = (J_h^T f) / (n K_m)`` (`currents_from_forces`) is the fallback
   without a network and the check beside it (`analytic_`). The network's error enters the loop:
-  the commanded force is the target plus the integral of the sensed force error, so a network
-  that under- or over-predicts is corrected by touch, and ``force_error_`` (target minus sensed
-  normal force, N) is what the episode reports. The integral runs only on the pads that touch
-  (sensed normal force above ``contact_threshold``): a pad that does not touch senses 0 N, and
-  integrating its error would wind its command up to the clamp, which arrives as a force spike
-  when the pad does touch (the crushed grapes of the first current-driven trials). For the same
-  reason the opposing share of the grip target goes to the opposing pads that touch.
+  the commanded forces are the desired ones plus an integral of the sensed *grip* force error
+  (Eq. 11 regulates the internal, squeezing force), distributed over the pads as the desired
+  forces are (thumb 1, each touching opposing pad 1/k). Integrating each pad's own error
+  instead makes the fingers fight: when the opposing sides sense different forces, one
+  integrator winds up and the other down, the commanded forces stop balancing and the
+  imbalance pushes the object out of the pinch (the thumb slid off the grape and the index
+  crushed it against the thumb's phalanx in the first current-driven trials). The integral runs
+  only while the thumb and an opposing pad touch (sensed normal force above
+  ``contact_threshold``): without contact it would wind up to the clamp and arrive as a force
+  spike at the touch. ``force_error_`` (desired minus sensed normal force per pad, N) is what
+  the episode reports.
 * The joints of the fingers that do not grasp stay on the position loop; the grasping joints
   add a soft position loop (``impedance`` x the gains) about the reference posture on the
   object's surface (without the squeeze), which keeps the fingers from rolling around it.
@@ -42,7 +46,7 @@ class CurrentLaw:
 
     def __init__(self, hand: HandConfig, params: MotorParams, grasp_idx: np.ndarray, *, kp: float, kv: float,
                  network: Any = None, integral_gain: float = 2.0, impedance: float = 0.5,
-                 contact_threshold: float = 0.15) -> None:
+                 contact_threshold: float = 0.15, grip_weights: np.ndarray | None = None) -> None:
         self.hand, self.params, self.kp, self.kv, self.network = hand, params, float(kp), float(kv), network
         self.grasp_idx = np.asarray(grasp_idx, dtype=int)
         acts = finger_actuators(hand)
@@ -50,7 +54,10 @@ class CurrentLaw:
         self.ki = float(integral_gain)
         self.impedance = float(impedance)
         self.contact_threshold = float(contact_threshold)
-        self.correction = np.zeros(len(self.grasp_idx))
+        self.correction = np.zeros(len(self.grasp_idx))   # N per pad: grip_correction x the pads' shares
+        self.grip_correction = 0.0                          # N of grip force, the integral of the grip error
+        n = len(self.grasp_idx)
+        self.grip_weights = np.full(n, 0.5) if grip_weights is None else np.asarray(grip_weights, dtype=float)
         self.analytic_ = np.zeros(hand.n_joints)
         self.network_ = np.zeros(hand.n_joints)
         self.force_error_ = np.zeros(len(self.grasp_idx))
@@ -104,10 +111,15 @@ class CurrentLaw:
         """Currents (J,) (A): the network (or analytic) currents of the commanded pad forces on the
         grasping fingers' joints, the position loop on the others."""
         sensed = np.asarray(sensed_normal, dtype=float)
-        self.force_error_ = np.asarray(f_desired, dtype=float) - sensed
-        touching = sensed > self.contact_threshold      # anti-windup: integrate only where the pad touches
-        self.correction = np.clip(self.correction + self.ki * np.where(touching, self.force_error_, 0.0) * dt,
-                                  -2.0, 2.0)
+        f_des = np.asarray(f_desired, dtype=float)
+        self.force_error_ = f_des - sensed
+        touching = sensed > self.contact_threshold
+        if touching[0] and touching[1:].any():       # anti-windup: integrate only while the pinch holds
+            grip_err = float(self.grip_weights @ f_des - self.grip_weights @ sensed)
+            self.grip_correction = float(np.clip(self.grip_correction + self.ki * grip_err * dt, -2.0, 2.0))
+        target = float(self.grip_weights @ f_des)
+        share = f_des / target if target > 1e-9 else np.zeros_like(f_des)
+        self.correction = self.grip_correction * share
         f_cmd = np.maximum(np.asarray(f_desired, dtype=float) + self.correction, 0.0)
         readings = np.zeros((5, 3))
         readings[self.grasp_idx, 0] = f_cmd                 # pad frame: [normal, t1, t2]

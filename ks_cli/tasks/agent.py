@@ -115,7 +115,8 @@ class Agent:
             from ks_cli.control.motor import motor_params
 
             self.current_law = CurrentLaw(hand, motor_params(hand), self.grasp_idx, kp=hand.servo.kp,
-                                          kv=hand.servo.kv, network=options.motor_network)
+                                          kv=hand.servo.kv, network=options.motor_network,
+                                          grip_weights=self.grip_w)
 
     # ------------------------------------------------------------------ kinematics
     def ik_to(self, p: np.ndarray, R: np.ndarray, q0: np.ndarray, iters: int = 300) -> np.ndarray:

@@ -1,0 +1,173 @@
+"""The trial report as a regression: N report-seed trials per task, with touch and with the best fixed grip.
+
+``python -m ks_cli.tasks.report --n 10 --workers 2`` builds (or reuses) the ``--train`` artifacts
+of seed 0 from the shipped sample data (`ks_cli.commands._train.train_from_sample`: model,
+classifier, motor network), then runs, for every task of the registry and both modes (``touch``:
+tactile regulation; ``fixed``: ``--no-tactile`` with the config's swept ``open_loop_squeeze``), N
+randomised trials on the report seeds ``seed .. seed + N - 1`` (default 0.., disjoint from the
+configs' calibration seeds 1000-1099) with the default actuation (current-driven fingers, the
+calibrated network in the loop) and camera perception. It writes
+``tests/regression/task_trials.json``: per task and mode the per-trial records (index, seed,
+success, failure kind, peak grip force, peak object force) and the summary (successes, Wilson
+interval, failures by kind, the grip force held: range of the per-trial means and of the peaks).
+
+Resumable: every finished trial is checkpointed (`ks_cli.parallel.UnitPool`) under
+``--checkpoint-dir`` (default ``build/report.ckpt``); a rerun with the same options continues
+where it stopped, and blocks already in the output file with the same options are kept.
+Progress goes to stderr. ``tests/test_task_report.py`` reruns the first two seeds of each block
+and compares them with the file, and checks the table of docs/tasks.md against its summaries.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+#: The two modes of every task: touch (regulated) and the best fixed grip (open loop).
+MODES = ("touch", "fixed")
+#: Report file schema version.
+REPORT_VERSION = 1
+#: Seed of the ``--train`` artifacts (model fit, classifier, motor calibration).
+TRAIN_SEED = 0
+DEFAULT_OUT = Path("tests/regression/task_trials.json")
+
+
+def trial_record(row: Any) -> dict[str, Any]:
+    """The compared fields of one `TrialRecord` (forces rounded to 0.1 mN)."""
+    return {"index": int(row.index), "seed": int(row.seed), "success": bool(row.success),
+            "failure": str(row.failure or ""), "peak_grip_force": round(float(row.peak_grip_force), 4),
+            "peak_object_force": round(float(row.peak_object_force), 4)}
+
+
+def block_summary(rows: list[Any], summ: dict[str, Any]) -> dict[str, Any]:
+    """Successes, Wilson interval, failures by kind and the grip force held over the trials."""
+    q = {x["quantity"]: x for x in summ["quantities"]}
+    out: dict[str, Any] = {"n": summ["n_trials"], "successes": summ["successes"],
+                           "ci95": [round(summ["ci95_low"], 3), round(summ["ci95_high"], 3)],
+                           "failures": dict(sorted(summ["failures"].items()))}
+    for key, name in (("grip_force_mean", "grip_force_mean_range"), ("grip_force_peak", "grip_force_peak_range"),
+                      ("peak_object_force", "peak_object_force_range")):
+        if key in q:
+            out[name] = [round(q[key]["min"], 2), round(q[key]["max"], 2)]
+    if "on_plate_g" in q:
+        out["on_plate_g_range"] = [round(q["on_plate_g"]["min"], 1), round(q["on_plate_g"]["max"], 1)]
+    return out
+
+
+def run_block(task: str, mode: str, n: int, seed: int, *, train_dir: Path, workers: int = 1,
+              checkpoint_dir: Path | None = None, progress: bool = False) -> dict[str, Any]:
+    """N trials of one task and mode; returns ``{"trials": [...], "summary": {...}, "options": {...}}``."""
+    from ks_cli.commands._train import train_from_sample
+    from ks_cli.config import load_hand
+    from ks_cli.control.synergy import reference_from_model
+    from ks_cli.io.classifier import load_classifier
+    from ks_cli.io.motor_model import load_motor_model
+    from ks_cli.io.synergy_model import load_synergy_model
+    from ks_cli.parallel import UnitPool
+    from ks_cli.sim.task_config import load_task_config
+    from ks_cli.tasks.rollout import EpisodeOptions, run_trials
+
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    cfg = load_task_config(task)
+    hand = load_hand()
+    paths = train_from_sample(train_dir, hand, TRAIN_SEED)
+    ref = reference_from_model(load_synergy_model(paths["model"]), cfg.object.kind, str(paths["model"]))
+    clf = load_classifier(paths["classifier"])
+    net = load_motor_model(paths["motor"], hand)[0]
+    tactile = mode == "touch"
+    opts = EpisodeOptions(tactile=tactile, perception=True, randomize=True, seed=seed, actuation="current",
+                          motor_network=net)
+    options = {"task": task, "mode": mode, "n": n, "report_seeds": [seed, seed + n - 1], "actuation": "current",
+               "perception": True, "randomize": True, "train_seed": TRAIN_SEED,
+               "open_loop_squeeze": None if tactile else cfg.grasp.open_loop_squeeze}
+    ckpt = None if checkpoint_dir is None else checkpoint_dir / f"{task}-{mode}"
+    pool = UnitPool(workers=workers, checkpoint=ckpt, resume=True, progress=progress,
+                    description=f"{task} {mode}")
+    out = run_trials(cfg, hand, ref, clf, n=n, seed=seed, options=opts, workers=workers, pool=pool,
+                     fingerprint=options)
+    rows = out["trials"]
+    return {"options": options, "trials": [trial_record(r) for r in rows],
+            "summary": block_summary(rows, out["summary"])}
+
+
+def records_match(a: dict[str, Any], b: dict[str, Any], *, force_tol: float = 0.05) -> bool:
+    """Two trial records agree: index, seed, success and failure kind exactly, the forces within
+    ``force_tol`` (relative, with a 0.02 N floor)."""
+    if any(a[k] != b[k] for k in ("index", "seed", "success", "failure")):
+        return False
+    return all(abs(a[k] - b[k]) <= max(0.02, force_tol * abs(b[k])) for k in ("peak_grip_force", "peak_object_force"))
+
+
+def docs_table_rows(report: dict[str, Any]) -> dict[tuple[str, str], str]:
+    """``(task, mode) -> "k/n"`` as the table of docs/tasks.md ("Trial report") prints it."""
+    return {(t, m): f"{b['summary']['successes']}/{b['summary']['n']}"
+            for t, blocks in report["tasks"].items() for m, b in blocks.items()}
+
+
+def main(argv: list[str] | None = None) -> int:
+    from ks_cli.tasks.registry import TASK_NAMES
+
+    ap = argparse.ArgumentParser(description="N report-seed trials per task, touch vs the best fixed grip -> "
+                                             "tests/regression/task_trials.json")
+    ap.add_argument("--n", type=int, default=10, help="trials per task and mode (default 10)")
+    ap.add_argument("--seed", type=int, default=0, help="first report seed (default 0)")
+    ap.add_argument("--workers", type=int, default=1, help="local processes (default 1)")
+    ap.add_argument("--tasks", nargs="+", default=list(TASK_NAMES), choices=list(TASK_NAMES))
+    ap.add_argument("--modes", nargs="+", default=list(MODES), choices=list(MODES))
+    ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    ap.add_argument("--train-dir", type=Path, default=Path("build/train"))
+    ap.add_argument("--checkpoint-dir", type=Path, default=Path("build/report.ckpt"))
+    a = ap.parse_args(argv)
+    if a.n < 1 or a.workers < 1:
+        print("error: --n and --workers must be >= 1", file=sys.stderr)
+        return 2
+    report: dict[str, Any] = {"version": REPORT_VERSION, "tasks": {}}
+    if a.out.is_file():
+        old = json.loads(a.out.read_text(encoding="utf-8"))
+        if old.get("version") == REPORT_VERSION:
+            report = old
+    report.update({"n": a.n, "report_seeds": [a.seed, a.seed + a.n - 1], "actuation": "current",
+                   "train_seed": TRAIN_SEED,
+                   "paper_grip_force": {"egg": [2.38, 3.16], "ketchup": [2.38, 4.26]}})
+    for task in a.tasks:
+        for mode in a.modes:
+            old = report["tasks"].get(task, {}).get(mode)
+            if old is not None and old["options"]["n"] == a.n and old["options"]["report_seeds"][0] == a.seed:
+                print(f"{task} {mode}: kept from {a.out}", file=sys.stderr, flush=True)
+                continue
+            t0 = time.perf_counter()
+            print(f"{task} {mode}: {a.n} trials on {a.workers} worker(s) ...", file=sys.stderr, flush=True)
+            block = run_block(task, mode, a.n, a.seed, train_dir=a.train_dir, workers=a.workers,
+                              checkpoint_dir=a.checkpoint_dir, progress=sys.stderr.isatty())
+            s = block["summary"]
+            print(f"{task} {mode}: {s['successes']}/{s['n']} (Wilson {s['ci95'][0]:.3f}-{s['ci95'][1]:.3f}) "
+                  f"failures {s['failures']} in {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+            report["tasks"].setdefault(task, {})[mode] = block
+            _write_json(a.out, report)
+    _write_json(a.out, report)
+    return 0
+
+
+def _write_json(path: Path, obj: dict[str, Any]) -> None:
+    """Atomic write (temporary file + rename)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=1, default=_np_default) + "\n", encoding="utf-8")
+    tmp.replace(path)
+
+
+def _np_default(o: Any) -> Any:
+    if isinstance(o, np.generic):
+        return o.item()
+    raise TypeError(f"not JSON-able: {type(o).__name__}")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
