@@ -110,6 +110,7 @@ class Agent:
         self.current_cmd = np.zeros(hand.n_joints)
         self._force_err: list[np.ndarray] = []
         self._net_vs_analytic: list[np.ndarray] = []
+        self._contact_posture: tuple[np.ndarray, np.ndarray] | None = None   # (encoders, reference) at force onset
         if options.actuation == "current":
             from ks_cli.control.current_law import CurrentLaw
             from ks_cli.control.motor import motor_params
@@ -377,11 +378,19 @@ class Agent:
                 f_des = law.desired_forces(ctrl.regulator.target_, self.grip_w, self.contact[:, 0])
                 surface = posture(ctrl.e_cmd - ctrl.squeeze_e(ctrl.s), self.ref.E, self.ref.theta0, self.hand.lower,
                                   self.hand.upper)   # the reference posture on the surface, no squeeze
+                # the soft position loop holds the posture the encoders read when the force loop took
+                # over (plus the reference's later changes, e.g. the manipulation via-point), not the
+                # planned surface posture: a perceived size off by a millimetre would otherwise hide a
+                # squeeze in the impedance that the force loop cannot take back
+                if self._contact_posture is None:
+                    self._contact_posture = (obs.hand_q.copy(), surface.copy())
+                surface = self._contact_posture[0] + (surface - self._contact_posture[1])
                 current = law.force(f_des, self.contact[:, 0], surface, obs.hand_q, obs.hand_qdot, env.dt)
                 self._force_err.append(law.force_error_.copy())
                 if law.network is not None:
                     self._net_vs_analytic.append(law.network_[law.force_joints] - law.analytic_[law.force_joints])
             else:
+                self._contact_posture = None
                 current = law.position(theta, obs.hand_q, obs.hand_qdot)
             self.current_cmd = current
         env.monitors.expect_held(held, self.grasp_idx)

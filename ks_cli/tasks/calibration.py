@@ -7,8 +7,13 @@ calibration seeds (``[seeds] calibration``, disjoint from the report seeds) and 
 success rate of each; the winner (highest success, ties to the smaller squeeze) is what the
 shipped config stores. Run it with::
 
-    python -m ks_cli.tasks.calibration egg --model model.h5 --classifier classifier.h5 \\
-        --squeeze 0.002 0.004 0.006 0.008 0.010 --n 10
+    python -m ks_cli.tasks.calibration egg --squeeze 0.004 0.008 0.012 0.016 --n 20 --workers 2
+
+(``--model`` / ``--classifier`` default to the ``--train`` artifacts of seed 0 in ``build/train``,
+built when absent). The episodes use the default actuation (current-driven fingers): the
+open-loop command is a fixed squeeze target of the joint-space position loop that the motor
+currents implement (docs/tasks.md, "Ablation"). It prints one markdown row per candidate
+(``k/n`` and the failures by kind) for the sweep table of docs/tasks.md.
 """
 
 from __future__ import annotations
@@ -26,13 +31,14 @@ from ks_cli.tasks.rollout import EpisodeOptions, run_trials
 
 def sweep_open_loop_squeeze(cfg: TaskConfig, hand: HandConfig, ref: SynergyReference, classifier: Any,
                             squeezes: list[float], n: int, *, perception: bool = True,
-                            workers: int = 1) -> dict[str, Any]:
+                            workers: int = 1, actuation: str = "current") -> dict[str, Any]:
     """Success rate of each open-loop squeeze over ``n`` randomised calibration seeds."""
     lo, hi = cfg.seeds.calibration
     n = min(n, hi - lo + 1)
     rows = []
     for s in squeezes:
-        opt = EpisodeOptions(tactile=False, perception=perception, randomize=True, open_loop_squeeze=float(s))
+        opt = EpisodeOptions(tactile=False, perception=perception, randomize=True, open_loop_squeeze=float(s),
+                             actuation=actuation)
         out = run_trials(cfg, hand, ref, classifier, n=n, seed=lo, options=opt, workers=workers)
         summ = out["summary"]
         rows.append({"squeeze": float(s), "success_rate": summ["success_rate"], "successes": summ["successes"],
@@ -41,7 +47,16 @@ def sweep_open_loop_squeeze(cfg: TaskConfig, hand: HandConfig, ref: SynergyRefer
                                               if q["quantity"] == "grip_force_mean"), None)})
         print(f"{cfg.task}: squeeze {s:g} m -> {summ['successes']}/{n} {summ['failures']}", file=sys.stderr, flush=True)
     best = max(rows, key=lambda r: (r["success_rate"], -r["squeeze"]))
-    return {"task": cfg.task, "calibration_seeds": [lo, lo + n - 1], "rows": rows, "best": best["squeeze"]}
+    return {"task": cfg.task, "calibration_seeds": [lo, lo + n - 1], "n": n, "rows": rows, "best": best["squeeze"]}
+
+
+def sweep_table_row(res: dict[str, Any]) -> str:
+    """One markdown row: task, then per candidate ``k/n`` (failures by kind), then the winner."""
+    cells = []
+    for r in res["rows"]:
+        fails = ", ".join(f"{v} {k}" for k, v in sorted(r["failures"].items()))
+        cells.append(f"{r['squeeze'] * 1000:g} mm: {r['successes']}/{res['n']}" + (f" ({fails})" if fails else ""))
+    return f"| {res['task']} | " + " | ".join(cells) + f" | {res['best'] * 1000:g} mm |"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -53,17 +68,29 @@ def main(argv: list[str] | None = None) -> int:
 
     ap = argparse.ArgumentParser(description="sweep the open-loop squeeze on the calibration seeds")
     ap.add_argument("task")
-    ap.add_argument("--model", required=True)
+    ap.add_argument("--model", default=None, help="model.h5 (default: the --train artifacts in --train-dir)")
     ap.add_argument("--classifier", default=None)
-    ap.add_argument("--squeeze", type=float, nargs="+", default=[0.002, 0.004, 0.006, 0.008, 0.010])
-    ap.add_argument("--n", type=int, default=10)
+    ap.add_argument("--train-dir", default="build/train")
+    ap.add_argument("--squeeze", type=float, nargs="+", default=[0.004, 0.008, 0.012, 0.016])
+    ap.add_argument("--n", type=int, default=20)
     ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--actuation", default="current", choices=["current", "position"])
     a = ap.parse_args(argv)
     cfg = load_task_config(a.task)
-    ref = reference_from_model(load_synergy_model(a.model), cfg.object.kind)
-    clf = load_classifier(a.classifier) if a.classifier else None
-    res = sweep_open_loop_squeeze(cfg, load_hand(), ref, clf, a.squeeze, a.n, perception=clf is not None,
-                                  workers=a.workers)
+    hand = load_hand()
+    model, classifier = a.model, a.classifier
+    if model is None:
+        from pathlib import Path
+
+        from ks_cli.commands._train import train_from_sample
+
+        built = train_from_sample(Path(a.train_dir), hand, 0, motor=False)
+        model, classifier = built["model"], classifier or built["classifier"]
+    ref = reference_from_model(load_synergy_model(model), cfg.object.kind)
+    clf = load_classifier(classifier) if classifier else None
+    res = sweep_open_loop_squeeze(cfg, hand, ref, clf, a.squeeze, a.n, perception=clf is not None,
+                                  workers=a.workers, actuation=a.actuation)
+    print(sweep_table_row(res), file=sys.stderr)
     print(json.dumps(res, indent=1))
     return 0
 

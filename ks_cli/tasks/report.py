@@ -14,8 +14,10 @@ interval, failures by kind, the grip force held: range of the per-trial means an
 Resumable: every finished trial is checkpointed (`ks_cli.parallel.UnitPool`) under
 ``--checkpoint-dir`` (default ``build/report.ckpt``); a rerun with the same options continues
 where it stopped, and blocks already in the output file with the same options are kept.
-Progress goes to stderr. ``tests/test_task_report.py`` reruns the first two seeds of each block
-and compares them with the file, and checks the table of docs/tasks.md against its summaries.
+Progress goes to stderr. At the end the table of docs/tasks.md ("Trial report", between
+`DOCS_START` and `DOCS_END`) is regenerated from the file. ``tests/test_task_report.py`` reruns
+the first two seeds of each block and compares them with the file, and checks that the table of
+docs/tasks.md is the one the file gives.
 """
 
 from __future__ import annotations
@@ -105,10 +107,51 @@ def records_match(a: dict[str, Any], b: dict[str, Any], *, force_tol: float = 0.
     return all(abs(a[k] - b[k]) <= max(0.02, force_tol * abs(b[k])) for k in ("peak_grip_force", "peak_object_force"))
 
 
-def docs_table_rows(report: dict[str, Any]) -> dict[tuple[str, str], str]:
-    """``(task, mode) -> "k/n"`` as the table of docs/tasks.md ("Trial report") prints it."""
-    return {(t, m): f"{b['summary']['successes']}/{b['summary']['n']}"
-            for t, blocks in report["tasks"].items() for m, b in blocks.items()}
+#: Markers of the generated table in docs/tasks.md.
+DOCS_START, DOCS_END = "<!-- trial-report:start -->", "<!-- trial-report:end -->"
+
+
+def _cell(block: dict[str, Any] | None) -> str:
+    if block is None:
+        return "-"
+    s = block["summary"]
+    fails = ", ".join(f"{v} {k}" for k, v in s["failures"].items())
+    return f"{s['successes']}/{s['n']} ({s['ci95'][0]:.2f}-{s['ci95'][1]:.2f})" + (f": {fails}" if fails else "")
+
+
+def _range(block: dict[str, Any] | None, key: str) -> str:
+    if block is None or key not in block["summary"]:
+        return "-"
+    lo, hi = block["summary"][key]
+    return f"{lo:.2f}-{hi:.2f}"
+
+
+def render_table(report: dict[str, Any]) -> str:
+    """The markdown table of docs/tasks.md ("Trial report"), generated from the report file."""
+    paper = report.get("paper_grip_force", {})
+    lines = ["| task | touch (Wilson 95 %) | best fixed grip (Wilson 95 %) | grip force, touch: per-trial means; peaks (N) "
+             "| grip force, fixed: means; peaks (N) | peak object force, touch / fixed (N) | paper grip force (N) |",
+             "|------|------|------|------|------|------|------|"]
+    for task, blocks in report["tasks"].items():
+        t, f = blocks.get("touch"), blocks.get("fixed")
+        squeeze = "" if f is None else f" (fixed: {f['options']['open_loop_squeeze'] * 1000:g} mm)"
+        pp = paper.get(task)
+        lines.append(f"| {task}{squeeze} | {_cell(t)} | {_cell(f)} | {_range(t, 'grip_force_mean_range')}; "
+                     f"{_range(t, 'grip_force_peak_range')} | {_range(f, 'grip_force_mean_range')}; "
+                     f"{_range(f, 'grip_force_peak_range')} | {_range(t, 'peak_object_force_range')} / "
+                     f"{_range(f, 'peak_object_force_range')} | {'-' if pp is None else f'{pp[0]:.2f}-{pp[1]:.2f}'} |")
+    return "\n".join(lines)
+
+
+def update_docs(docs: Path, report: dict[str, Any]) -> None:
+    """Replace the table between `DOCS_START` and `DOCS_END` in ``docs`` with `render_table`."""
+    text = docs.read_text(encoding="utf-8")
+    i, j = text.find(DOCS_START), text.find(DOCS_END)
+    if i < 0 or j < i:
+        raise ValueError(f"{docs}: no {DOCS_START} ... {DOCS_END} block")
+    head = f"{DOCS_START}\nN = {report['n']} trials per task and mode, report seeds {report['report_seeds'][0]}-" \
+           f"{report['report_seeds'][1]} (`tests/regression/task_trials.json`):\n\n"
+    docs.write_text(text[:i] + head + render_table(report) + "\n" + text[j:], encoding="utf-8")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -124,6 +167,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
     ap.add_argument("--train-dir", type=Path, default=Path("build/train"))
     ap.add_argument("--checkpoint-dir", type=Path, default=Path("build/report.ckpt"))
+    ap.add_argument("--docs", type=Path, default=Path("docs/tasks.md"),
+                    help="rewrite the generated table of this file (default docs/tasks.md; 'none': leave it)")
     a = ap.parse_args(argv)
     if a.n < 1 or a.workers < 1:
         print("error: --n and --workers must be >= 1", file=sys.stderr)
@@ -152,6 +197,9 @@ def main(argv: list[str] | None = None) -> int:
             report["tasks"].setdefault(task, {})[mode] = block
             _write_json(a.out, report)
     _write_json(a.out, report)
+    if str(a.docs) != "none":
+        update_docs(a.docs, report)
+    print(render_table(report), file=sys.stderr)
     return 0
 
 

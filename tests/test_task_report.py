@@ -1,0 +1,63 @@
+"""The committed trial report (tests/regression/task_trials.json) is what the code does, and
+docs/tasks.md prints its summaries."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from ks_cli.tasks.report import DOCS_END, DOCS_START, MODES, records_match, render_table, run_block
+
+REPO = Path(__file__).resolve().parents[1]
+REPORT = REPO / "tests" / "regression" / "task_trials.json"
+
+
+def _report() -> dict:
+    return json.loads(REPORT.read_text(encoding="utf-8"))
+
+
+def test_report_is_complete_and_consistent():
+    rep = _report()
+    assert set(rep["tasks"]) == {"egg", "ketchup", "grape"}
+    for blocks in rep["tasks"].values():
+        assert set(blocks) == set(MODES)
+        for b in blocks.values():
+            s, trials = b["summary"], b["trials"]
+            assert s["n"] == len(trials) == rep["n"]
+            assert [t["seed"] for t in trials] == list(range(rep["report_seeds"][0], rep["report_seeds"][1] + 1))
+            assert s["successes"] == sum(t["success"] for t in trials)
+            fails: dict[str, int] = {}
+            for t in trials:
+                if not t["success"]:
+                    fails[t["failure"]] = fails.get(t["failure"], 0) + 1
+            assert s["failures"] == dict(sorted(fails.items()))
+            lo, hi = s["ci95"]
+            assert lo <= s["successes"] / s["n"] <= hi
+            assert b["options"]["report_seeds"][0] >= 0 and b["options"]["report_seeds"][1] < 1000   # not calibration
+
+
+def test_docs_table_is_the_reports():
+    text = (REPO / "docs" / "tasks.md").read_text(encoding="utf-8")
+    i, j = text.index(DOCS_START), text.index(DOCS_END)
+    assert render_table(_report()) in text[i:j]
+
+
+def test_records_match_tolerances():
+    a = {"index": 0, "seed": 0, "success": True, "failure": "", "peak_grip_force": 3.0, "peak_object_force": 5.0}
+    assert records_match(dict(a, peak_grip_force=3.1), a)
+    assert not records_match(dict(a, peak_grip_force=3.5), a)
+    assert not records_match(dict(a, success=False, failure="dropped"), a)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task", ["egg", "ketchup", "grape"])
+def test_first_two_seeds_reproduce_the_report(task, tmp_path_factory):
+    rep = _report()
+    train_dir = tmp_path_factory.getbasetemp() / "report_train"   # shared by the parametrised cases
+    for mode in MODES:
+        expect = rep["tasks"][task][mode]["trials"][:2]
+        got = run_block(task, mode, 2, rep["report_seeds"][0], train_dir=train_dir, workers=2)["trials"]
+        for g, e in zip(got, expect):
+            assert records_match(g, e), (task, mode, g, e)
