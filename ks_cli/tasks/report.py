@@ -59,6 +59,9 @@ def block_summary(rows: list[Any], summ: dict[str, Any]) -> dict[str, Any]:
             out[name] = [round(q[key]["min"], 2), round(q[key]["max"], 2)]
     if "on_plate_g" in q:
         out["on_plate_g_range"] = [round(q["on_plate_g"]["min"], 1), round(q["on_plate_g"]["max"], 1)]
+    tried = [r for r in rows if "reperceived" in r.metrics]
+    if tried:   # re-perception of the held object before placing (egg, grape): [seen, tried]
+        out["reperceived"] = [sum(1 for r in tried if r.metrics["reperceived"]), len(tried)]
     return out
 
 
@@ -126,12 +129,20 @@ def _range(block: dict[str, Any] | None, key: str) -> str:
     return f"{lo:.2f}-{hi:.2f}"
 
 
+def _seen(block: dict[str, Any] | None) -> str:
+    if block is None or "reperceived" not in block["summary"]:
+        return "-"
+    k, n = block["summary"]["reperceived"]
+    return f"{k}/{n}"
+
+
 def render_table(report: dict[str, Any]) -> str:
     """The markdown table of docs/tasks.md ("Trial report"), generated from the report file."""
     paper = report.get("paper_grip_force", {})
     lines = ["| task | touch (Wilson 95 %) | best fixed grip (Wilson 95 %) | grip force, touch: per-trial means; peaks (N) "
-             "| grip force, fixed: means; peaks (N) | peak object force, touch / fixed (N) | paper grip force (N) |",
-             "|------|------|------|------|------|------|------|"]
+             "| grip force, fixed: means; peaks (N) | peak object force, touch / fixed (N) | re-perceived, touch / fixed "
+             "| paper grip force (N) |",
+             "|------|------|------|------|------|------|------|------|"]
     for task, blocks in report["tasks"].items():
         t, f = blocks.get("touch"), blocks.get("fixed")
         squeeze = "" if f is None else f" (fixed: {f['options']['open_loop_squeeze'] * 1000:g} mm)"
@@ -139,7 +150,8 @@ def render_table(report: dict[str, Any]) -> str:
         lines.append(f"| {task}{squeeze} | {_cell(t)} | {_cell(f)} | {_range(t, 'grip_force_mean_range')}; "
                      f"{_range(t, 'grip_force_peak_range')} | {_range(f, 'grip_force_mean_range')}; "
                      f"{_range(f, 'grip_force_peak_range')} | {_range(t, 'peak_object_force_range')} / "
-                     f"{_range(f, 'peak_object_force_range')} | {'-' if pp is None else f'{pp[0]:.2f}-{pp[1]:.2f}'} |")
+                     f"{_range(f, 'peak_object_force_range')} | {_seen(t)} / {_seen(f)} | "
+                     f"{'-' if pp is None else f'{pp[0]:.2f}-{pp[1]:.2f}'} |")
     return "\n".join(lines)
 
 
