@@ -9,7 +9,7 @@ shipped config stores. Run it with::
 
     python -m ks_cli.tasks.calibration egg --squeeze 0.004 0.008 0.012 0.016 --n 20 --workers 2
 
-(``--model`` / ``--classifier`` default to the ``--train`` artifacts of seed 0 in ``build/train``,
+(``--model`` / ``--classifier`` default to the ``--train`` artifacts of seed `TRAIN_SEED` in ``build/train``,
 built when absent). The episodes use the default actuation (current-driven fingers): the
 open-loop command is a fixed squeeze target of the joint-space position loop that the motor
 currents implement (docs/tasks.md, "Ablation"). It prints one markdown row per candidate
@@ -27,6 +27,10 @@ from ks_cli.config import HandConfig
 from ks_cli.control.synergy import SynergyReference
 from ks_cli.sim.task_config import TaskConfig
 from ks_cli.tasks.rollout import EpisodeOptions, run_trials
+
+#: Seed of the ``--train`` artifacts (model fit, classifier, motor calibration) that the shipped
+#: sweeps and the trial report (`ks_cli.tasks.report`) were run with.
+TRAIN_SEED = 7
 
 
 def sweep_open_loop_squeeze(cfg: TaskConfig, hand: HandConfig, ref: SynergyReference, classifier: Any,
@@ -84,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
 
         from ks_cli.commands._train import train_from_sample
 
-        built = train_from_sample(Path(a.train_dir), hand, 0, motor=False)
+        built = train_from_sample(Path(a.train_dir), hand, TRAIN_SEED, motor=False)
         model, classifier = built["model"], classifier or built["classifier"]
     ref = reference_from_model(load_synergy_model(model), cfg.object.kind)
     clf = load_classifier(classifier) if classifier else None

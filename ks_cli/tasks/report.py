@@ -1,7 +1,7 @@
 """The trial report as a regression: N report-seed trials per task, with touch and with the best fixed grip.
 
 ``python -m ks_cli.tasks.report --n 10 --workers 2`` builds (or reuses) the ``--train`` artifacts
-of seed 0 from the shipped sample data (`ks_cli.commands._train.train_from_sample`: model,
+of seed `TRAIN_SEED` (7, those of the calibration sweeps) from the shipped sample data (`ks_cli.commands._train.train_from_sample`: model,
 classifier, motor network), then runs, for every task of the registry and both modes (``touch``:
 tactile regulation; ``fixed``: ``--no-tactile`` with the config's swept ``open_loop_squeeze``), N
 randomised trials on the report seeds ``seed .. seed + N - 1`` (default 0.., disjoint from the
@@ -31,12 +31,12 @@ from typing import Any
 
 import numpy as np
 
+from ks_cli.tasks.calibration import TRAIN_SEED
+
 #: The two modes of every task: touch (regulated) and the best fixed grip (open loop).
 MODES = ("touch", "fixed")
 #: Report file schema version.
 REPORT_VERSION = 1
-#: Seed of the ``--train`` artifacts (model fit, classifier, motor calibration).
-TRAIN_SEED = 0
 DEFAULT_OUT = Path("tests/regression/task_trials.json")
 
 
