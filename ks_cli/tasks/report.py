@@ -59,6 +59,10 @@ def block_summary(rows: list[Any], summ: dict[str, Any]) -> dict[str, Any]:
             out[name] = [round(q[key]["min"], 2), round(q[key]["max"], 2)]
     if "on_plate_g" in q:
         out["on_plate_g_range"] = [round(q["on_plate_g"]["min"], 1), round(q["on_plate_g"]["max"], 1)]
+    for key in ("force_error_mean", "force_error_p95", "current_network_vs_analytic_rms"):
+        vals = [float(r.metrics[key]) for r in rows if key in r.metrics and np.isfinite(float(r.metrics[key]))]
+        if vals:   # the motor network's error in the loop (touch): mean over trials of the per-trial value
+            out[key] = round(float(np.mean(vals)), 4)
     tried = [r for r in rows if "reperceived" in r.metrics]
     if tried:   # re-perception of the held object before placing (egg, grape): [seen, tried]
         out["reperceived"] = [sum(1 for r in tried if r.metrics["reperceived"]), len(tried)]
@@ -92,7 +96,10 @@ def run_block(task: str, mode: str, n: int, seed: int, *, train_dir: Path, worke
     options = {"task": task, "mode": mode, "n": n, "report_seeds": [seed, seed + n - 1], "actuation": "current",
                "perception": True, "randomize": True, "train_seed": TRAIN_SEED,
                "open_loop_squeeze": None if tactile else cfg.grasp.open_loop_squeeze}
-    ckpt = None if checkpoint_dir is None else checkpoint_dir / f"{task}-{mode}"
+    ckpt = None
+    if checkpoint_dir is not None:
+        checkpoint_dir.mkdir(parents=True, exist_ok=True)
+        ckpt = checkpoint_dir / f"{task}-{mode}-n{n}-seed{seed}"
     pool = UnitPool(workers=workers, checkpoint=ckpt, resume=True, progress=progress,
                     description=f"{task} {mode}")
     out = run_trials(cfg, hand, ref, clf, n=n, seed=seed, options=opts, workers=workers, pool=pool,
@@ -167,14 +174,14 @@ def update_docs(docs: Path, report: dict[str, Any]) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from ks_cli.tasks.registry import TASK_NAMES
+    from ks_cli.tasks.registry import TASK_MODULES
 
     ap = argparse.ArgumentParser(description="N report-seed trials per task, touch vs the best fixed grip -> "
                                              "tests/regression/task_trials.json")
     ap.add_argument("--n", type=int, default=10, help="trials per task and mode (default 10)")
     ap.add_argument("--seed", type=int, default=0, help="first report seed (default 0)")
     ap.add_argument("--workers", type=int, default=1, help="local processes (default 1)")
-    ap.add_argument("--tasks", nargs="+", default=list(TASK_NAMES), choices=list(TASK_NAMES))
+    ap.add_argument("--tasks", nargs="+", default=list(TASK_MODULES), choices=list(TASK_MODULES))
     ap.add_argument("--modes", nargs="+", default=list(MODES), choices=list(MODES))
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
     ap.add_argument("--train-dir", type=Path, default=Path("build/train"))
