@@ -7,8 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from ks_cli.sim.env import scale_object_stiffness
-from ks_cli.sim.mjcf import compile_mjcf
+from ks_cli.sim.mjcf import compile_mjcf, scale_object_stiffness
 from ks_cli.sim.task_config import load_task_config
 from ks_cli.tasks.base import sample_variation
 

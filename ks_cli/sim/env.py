@@ -60,7 +60,7 @@ class SceneSpec:
     object_stiffness : relative contact stiffness of the object (1: nominal). Every contact of
         the object's geoms (with the pads, whose solref otherwise governs, and with the world)
         gets its solref time constant divided by sqrt(object_stiffness): MuJoCo's contact
-        stiffness goes as 1 / timeconst^2 (`scale_object_stiffness`).
+        stiffness goes as 1 / timeconst^2 (`ks_cli.sim.mjcf.scale_object_stiffness`).
     """
 
     object_name: str
@@ -265,6 +265,8 @@ class SimEnv:
         self.obj_body = self.model.body(scene.object_name).id
         self.obj_geom = int(np.flatnonzero(np.asarray(self.model.geom_bodyid) == self.obj_body)[0])
         if scene.object_stiffness != 1.0:
+            from ks_cli.sim.mjcf import scale_object_stiffness
+
             scale_object_stiffness(self.model, self.obj_body, scene.object_stiffness, params.timestep)
         self.tactile = TactileArray.from_hand(self.model, self.h.pad_geoms, hand, seed=int(params.seed) % (2 ** 31),
                                               rate_hz=params.tactile_rate, latency_s=params.tactile_latency,
@@ -386,23 +388,6 @@ class SimEnv:
         t0 = mon.hold_started + sc.disturbance_delay
         on = t0 <= self.data.time < t0 + sc.disturbance_duration
         self.data.xfrc_applied[self.obj_body, :3] = sc.disturbance if on else 0.0
-
-
-def scale_object_stiffness(model: Any, body: int, scale: float, timestep: float) -> None:
-    """Make every contact of ``body``'s geoms ``scale`` x as stiff: the solref time constant of its
-    explicit contact pairs and of its geoms divided by sqrt(scale) (MuJoCo's contact stiffness
-    is proportional to 1 / timeconst^2 at a fixed damping ratio), never below 2 timesteps."""
-    if not scale > 0:
-        raise ValueError(f"object stiffness scale must be > 0, got {scale}")
-    geoms = set(np.flatnonzero(np.asarray(model.geom_bodyid) == body).tolist())
-    f = 1.0 / np.sqrt(scale)
-    for i in range(model.npair):
-        if int(model.pair_geom1[i]) in geoms or int(model.pair_geom2[i]) in geoms:
-            if model.pair_solref[i, 0] > 0:
-                model.pair_solref[i, 0] = max(model.pair_solref[i, 0] * f, 2.0 * timestep)
-    for g in geoms:
-        if model.geom_solref[g, 0] > 0:
-            model.geom_solref[g, 0] = max(model.geom_solref[g, 0] * f, 2.0 * timestep)
 
 
 def _lowest_point(model: Any, data: Any, g: int) -> float:

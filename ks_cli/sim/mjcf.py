@@ -9,6 +9,7 @@ duplicates, which catches clashes early).
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
+from typing import Any
 
 import numpy as np
 
@@ -131,3 +132,20 @@ def compile_mjcf(xml: str):
                           margin=float(max(model.geom_margin[g], model.geom_margin[h])),
                           gap=float(max(model.geom_gap[g], model.geom_gap[h])))
     return spec.compile()
+
+
+def scale_object_stiffness(model: Any, body: int, scale: float, timestep: float) -> None:
+    """Make every contact of ``body``'s geoms ``scale`` x as stiff: the solref time constant of its
+    explicit contact pairs and of its geoms divided by sqrt(scale) (MuJoCo's contact stiffness
+    is proportional to 1 / timeconst^2 at a fixed damping ratio), never below 2 timesteps."""
+    if not scale > 0:
+        raise ValueError(f"object stiffness scale must be > 0, got {scale}")
+    geoms = set(np.flatnonzero(np.asarray(model.geom_bodyid) == body).tolist())
+    f = 1.0 / np.sqrt(scale)
+    for i in range(model.npair):
+        if int(model.pair_geom1[i]) in geoms or int(model.pair_geom2[i]) in geoms:
+            if model.pair_solref[i, 0] > 0:
+                model.pair_solref[i, 0] = max(model.pair_solref[i, 0] * f, 2.0 * timestep)
+    for g in geoms:
+        if model.geom_solref[g, 0] > 0:
+            model.geom_solref[g, 0] = max(model.geom_solref[g, 0] * f, 2.0 * timestep)
