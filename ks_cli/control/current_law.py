@@ -8,9 +8,17 @@
   (`ks_cli.control.motor.ForceToCurrentMLP`, the paper's Fig. 2c), inside the loop at the control
   rate. The analytic ``I = (J_h^T f) / (n K_m)`` (`currents_from_forces`) is the fallback
   without a network and the check beside it (`analytic_`). The network's error enters the loop:
-  the commanded force is the target plus the integral of the sensed force error, so a network
-  that under- or over-predicts is corrected by touch, and ``force_error_`` (target minus sensed
-  normal force, N) is what the episode reports.
+  the commanded forces are the desired ones plus an integral of the sensed *grip* force error
+  (Eq. 11 regulates the internal, squeezing force), distributed over the pads as the desired
+  forces are (thumb 1, each touching opposing pad 1/k). Integrating each pad's own error
+  instead makes the fingers fight: when the opposing sides sense different forces, one
+  integrator winds up and the other down, the commanded forces stop balancing and the
+  imbalance pushes the object out of the pinch (the thumb slid off the grape and the index
+  crushed it against the thumb's phalanx in the first current-driven trials). The integral runs
+  only while the thumb and an opposing pad touch (sensed normal force above
+  ``contact_threshold``): without contact it would wind up to the clamp and arrive as a force
+  spike at the touch. ``force_error_`` (desired minus sensed normal force per pad, N) is what
+  the episode reports.
 * The joints of the fingers that do not grasp stay on the position loop; the grasping joints
   add a soft position loop (``impedance`` x the gains) about the reference posture on the
   object's surface (without the squeeze), which keeps the fingers from rolling around it.
@@ -38,14 +46,19 @@ class CurrentLaw:
     """Hand currents from the hand law's posture (position loop) or desired forces (network)."""
 
     def __init__(self, hand: HandConfig, params: MotorParams, grasp_idx: np.ndarray, *, kp: float, kv: float,
-                 network: Any = None, integral_gain: float = 2.0, impedance: float = 0.5) -> None:
+                 network: Any = None, integral_gain: float = 2.0, impedance: float = 0.5,
+                 contact_threshold: float = 0.15, grip_weights: np.ndarray | None = None) -> None:
         self.hand, self.params, self.kp, self.kv, self.network = hand, params, float(kp), float(kv), network
         self.grasp_idx = np.asarray(grasp_idx, dtype=int)
         acts = finger_actuators(hand)
         self.force_joints = np.array(sorted({int(a) for f in self.grasp_idx for a in acts[f]}), dtype=int)
         self.ki = float(integral_gain)
         self.impedance = float(impedance)
-        self.correction = np.zeros(len(self.grasp_idx))
+        self.contact_threshold = float(contact_threshold)
+        self.correction = np.zeros(len(self.grasp_idx))   # N per pad: grip_correction x the pads' shares
+        self.grip_correction = 0.0                          # N of grip force, the integral of the grip error
+        n = len(self.grasp_idx)
+        self.grip_weights = np.full(n, 0.5) if grip_weights is None else np.asarray(grip_weights, dtype=float)
         self.analytic_ = np.zeros(hand.n_joints)
         self.network_ = np.zeros(hand.n_joints)
         self.force_error_ = np.zeros(len(self.grasp_idx))
@@ -75,13 +88,23 @@ class CurrentLaw:
     def position(self, theta_ref: np.ndarray, theta: np.ndarray, theta_dot: np.ndarray) -> np.ndarray:
         return position_loop_currents(theta_ref, theta, theta_dot, kp=self.kp, kv=self.kv, params=self.params)
 
-    def desired_forces(self, grip_target: float, weights: np.ndarray) -> np.ndarray:
+    def desired_forces(self, grip_target: float, weights: np.ndarray,
+                       sensed_normal: np.ndarray | None = None) -> np.ndarray:
         """Per-grasp-finger normal forces (n,) that make the grip force ``grip_target``: the thumb
-        carries it, the opposing fingers share it equally."""
+        carries it, the opposing fingers share it equally - those that touch (sensed normal force
+        above ``contact_threshold``) when ``sensed_normal`` is given and any opposing pad touches,
+        so that the opposing side balances the thumb; a pad that does not touch gets 0 N and
+        closes on its soft position loop."""
         n = len(self.grasp_idx)
         if n == 0:
             return np.zeros(0)
-        f = np.full(n, grip_target / max(n - 1, 1))
+        share = np.ones(n - 1, dtype=bool)
+        if sensed_normal is not None and n > 1:
+            touching = np.asarray(sensed_normal, dtype=float)[1:] > self.contact_threshold
+            if touching.any():
+                share = touching
+        f = np.zeros(n)
+        f[1:][share] = grip_target / max(int(share.sum()), 1)
         f[0] = grip_target
         return f
 
@@ -89,8 +112,16 @@ class CurrentLaw:
               theta_dot: np.ndarray, dt: float) -> np.ndarray:
         """Currents (J,) (A): the network (or analytic) currents of the commanded pad forces on the
         grasping fingers' joints, the position loop on the others."""
-        self.force_error_ = np.asarray(f_desired, dtype=float) - np.asarray(sensed_normal, dtype=float)
-        self.correction = np.clip(self.correction + self.ki * self.force_error_ * dt, -2.0, 2.0)
+        sensed = np.asarray(sensed_normal, dtype=float)
+        f_des = np.asarray(f_desired, dtype=float)
+        self.force_error_ = f_des - sensed
+        touching = sensed > self.contact_threshold
+        if touching[0] and touching[1:].any():       # anti-windup: integrate only while the pinch holds
+            grip_err = float(self.grip_weights @ f_des - self.grip_weights @ sensed)
+            self.grip_correction = float(np.clip(self.grip_correction + self.ki * grip_err * dt, -2.0, 2.0))
+        target = float(self.grip_weights @ f_des)
+        share = f_des / target if target > 1e-9 else np.zeros_like(f_des)
+        self.correction = self.grip_correction * share
         f_cmd = np.maximum(np.asarray(f_desired, dtype=float) + self.correction, 0.0)
         readings = np.zeros((5, 3))
         readings[self.grasp_idx, 0] = f_cmd                 # pad frame: [normal, t1, t2]

@@ -61,6 +61,10 @@ class SceneSpec:
         ``state()`` (e.g. the ketchup bottle), or None.
     disturbance : (3,) N push on the held object, applied ``disturbance_delay`` s after the hold
         starts for ``disturbance_duration`` s (`--disturb`); None: no push.
+    object_stiffness : relative contact stiffness of the object (1: nominal). Every contact of
+        the object's geoms (with the pads, whose solref otherwise governs, and with the world)
+        gets its solref time constant divided by sqrt(object_stiffness): MuJoCo's contact
+        stiffness goes as 1 / timeconst^2 (`ks_cli.sim.mjcf.scale_object_stiffness`).
     """
 
     object_name: str
@@ -76,6 +80,7 @@ class SceneSpec:
     disturbance: np.ndarray | None = None
     disturbance_delay: float = 0.0
     disturbance_duration: float = 0.25
+    object_stiffness: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -263,6 +268,10 @@ class SimEnv:
         self.h = RobotHandles(self.model, robot_layout(hand))
         self.obj_body = self.model.body(scene.object_name).id
         self.obj_geom = int(np.flatnonzero(np.asarray(self.model.geom_bodyid) == self.obj_body)[0])
+        if scene.object_stiffness != 1.0:
+            from ks_cli.sim.mjcf import scale_object_stiffness
+
+            scale_object_stiffness(self.model, self.obj_body, scene.object_stiffness, params.timestep)
         self.tactile = TactileArray.from_hand(self.model, self.h.pad_geoms, hand, seed=int(params.seed) % (2 ** 31),
                                               rate_hz=params.tactile_rate, latency_s=params.tactile_latency,
                                               noise_std_n=params.tactile_noise)

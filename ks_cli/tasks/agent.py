@@ -79,7 +79,7 @@ class AgentOptions:
     log_rate: float = 100.0
     open_loop_squeeze: float | None = None   # --no-tactile squeeze (m); None: the config's
     kernel: str = "cauchy"
-    actuation: str = "position"   # "current": the hand's motors take currents (`ks_cli.control.current_law`)
+    actuation: str = "current"   # the hand's motors take currents (`ks_cli.control.current_law`); "position": servos
     motor_network: Any = None     # the calibrated ForceToCurrentMLP (None: the analytic J_h K_m I)
 
 
@@ -113,13 +113,14 @@ class Agent:
         self.current_cmd = np.zeros(hand.n_joints)
         self._force_err: list[np.ndarray] = []
         self._net_vs_analytic: list[np.ndarray] = []
+        self._contact_posture: tuple[np.ndarray, np.ndarray] | None = None   # (encoders, reference) at force onset
         if options.actuation == "current":
             from ks_cli.control.current_law import CurrentLaw
             from ks_cli.control.motor import motor_params
 
-            sv = hand.raw.get("servo", {})
-            self.current_law = CurrentLaw(hand, motor_params(hand), self.grasp_idx, kp=float(sv.get("kp", 2.0)),
-                                          kv=float(sv.get("kv", 0.02)), network=options.motor_network)
+            self.current_law = CurrentLaw(hand, motor_params(hand), self.grasp_idx, kp=hand.servo.kp,
+                                          kv=hand.servo.kv, network=options.motor_network,
+                                          grip_weights=self.grip_w)
 
     # ------------------------------------------------------------------ kinematics
     def ik_to(self, p: np.ndarray, R: np.ndarray, q0: np.ndarray, iters: int = 300) -> np.ndarray:
@@ -156,7 +157,7 @@ class Agent:
                                       pad_normals=default_pad_normals(hand), fingers=cfg.grasp.fingers,
                                       e_prior=ref.e_grasp)
         # squeeze beyond which the finger servos saturate (torque limit / stiffness)
-        kp = float(hand.raw.get("servo", {}).get("kp", 2.0))
+        kp = hand.servo.kp
         dtheta = np.abs(ref.E @ mp.squeeze_direction) / max(mp.aperture_rate, 1e-9)   # rad per m, per joint
         s_max = float(0.9 * np.min(hand_torque_limit(hand) / kp / np.maximum(dtheta, 1e-9)))
         clearance = 0.025 if self.style == "top" else 0.03
@@ -377,14 +378,22 @@ class Agent:
         if self.current_law is not None:
             law, obs = self.current_law, self.obs
             if ctrl is not None and self.opt.tactile and ctrl.mode in ("grip", "hold", "pour"):
-                f_des = law.desired_forces(ctrl.regulator.target_, self.grip_w)
+                f_des = law.desired_forces(ctrl.regulator.target_, self.grip_w, self.contact[:, 0])
                 surface = posture(ctrl.e_cmd - ctrl.squeeze_e(ctrl.s), self.ref.E, self.ref.theta0, self.hand.lower,
                                   self.hand.upper)   # the reference posture on the surface, no squeeze
+                # the soft position loop holds the posture the encoders read when the force loop took
+                # over (plus the reference's later changes, e.g. the manipulation via-point), not the
+                # planned surface posture: a perceived size off by a millimetre would otherwise hide a
+                # squeeze in the impedance that the force loop cannot take back
+                if self._contact_posture is None:
+                    self._contact_posture = (obs.hand_q.copy(), surface.copy())
+                surface = self._contact_posture[0] + (surface - self._contact_posture[1])
                 current = law.force(f_des, self.contact[:, 0], surface, obs.hand_q, obs.hand_qdot, env.dt)
                 self._force_err.append(law.force_error_.copy())
                 if law.network is not None:
                     self._net_vs_analytic.append(law.network_[law.force_joints] - law.analytic_[law.force_joints])
             else:
+                self._contact_posture = None
                 current = law.position(theta, obs.hand_q, obs.hand_qdot)
             self.current_cmd = current
         env.monitors.expect_held(held, self.grasp_idx)
