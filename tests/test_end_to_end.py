@@ -44,16 +44,8 @@ def test_perceive_and_kernels(built: dict[str, Path], repo_dir: Path, capsys: py
     assert table  # the Table II figures are checked in tests/test_fit_sample.py
 
 
-# Known regression, kept visible (strict xfail): with the side camera of ketchup.toml (docs/tasks.md,
-# "Camera placement") this seed-0 model drops the unrandomised seed-0 bottle in the lift, with either
-# actuation; the reported randomised trials (seed-7 --train artifacts, tests/regression/task_trials.json)
-# hold it 10/10.
-_KETCHUP_DROP = pytest.mark.xfail(strict=True, reason="ketchup seed 0 with the seed-0 model drops in lift since "
-                                                     "the side camera (docs/tasks.md)")
-
-
-@pytest.mark.parametrize("task,actuation", [("egg", "current"), ("grape", "current"), pytest.param("ketchup", "position", marks=_KETCHUP_DROP),
-                                            pytest.param("ketchup", "current", marks=_KETCHUP_DROP)])
+@pytest.mark.parametrize("task,actuation", [("egg", "current"), ("grape", "current"), ("ketchup", "position"),
+                                            ("ketchup", "current")])
 def test_task_succeeds_with_tactile_regulation(task: str, actuation: str, built: dict[str, Path], tmp_path: Path,
                                                capsys: pytest.CaptureFixture[str]) -> None:
     model = built["model"]   # 2 synergies at 85 %: also the grape's (docs/tasks.md)
