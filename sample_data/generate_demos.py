@@ -1,7 +1,7 @@
 """Generate the shipped sample demonstrations by teleoperating the simulated hand (deterministic).
 
 A *scripted teleoperator* drives the MuJoCo hand of ``ks_cli/data/hand.toml`` (built alone by
-`ks_cli.sim.robot.build_robot`, joints set directly, no actuator model) onto each object until
+`ks_cli.sim.robot_handles.build_robot`, joints set directly, no actuator model) onto each object until
 the fingers touch it, the way a human closes a data glove's fingers until they feel the object.
 The recorded joint angles are what the simulated hand reaches: every grasp posture is one at which
 MuJoCo reports the fingers on the object's surface, so the postures are physically consistent with

@@ -1,6 +1,6 @@
 """A kinematic MuJoCo rig of the simulated hand and one object, for the demonstration generator.
 
-The hand of ``ks_cli/data/hand.toml`` is built alone (`ks_cli.sim.robot.build_robot` with
+The hand of ``ks_cli/data/hand.toml`` is built alone (`ks_cli.sim.robot_handles.build_robot` with
 ``arm=False``, palm frame = world frame) with one object on a free joint (so that MuJoCo's
 parent filter lets it touch the proximal phalanges). Nothing is simulated forward in time: the
 rig sets joint angles directly (`RobotHandles.set_hand_theta`, which also sets the coupled distal
@@ -17,7 +17,7 @@ import numpy as np
 
 from ks_cli.config import HandConfig
 from ks_cli.sim.mjcf import MjcfFragment
-from ks_cli.sim.robot import build_robot
+from ks_cli.sim.robot_handles import build_robot
 
 
 @dataclass(frozen=True)

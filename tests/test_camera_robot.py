@@ -8,7 +8,7 @@ import pytest
 from ks_cli.config import load_hand
 from ks_cli.sim.camera import SCENE_ONLY, SEE_ALL, DepthCamera, DepthNoise, Intrinsics, look_at
 from ks_cli.sim.mjcf import MjcfFragment
-from ks_cli.sim.robot import build_robot
+from ks_cli.sim.robot_handles import build_robot
 
 
 @pytest.fixture(scope="module")

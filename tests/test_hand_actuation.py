@@ -17,7 +17,8 @@ from ks_cli.control.motor import (
 )
 from ks_cli.errors import KsError
 from ks_cli.sim.mjcf import MjcfFragment
-from ks_cli.sim.robot import PAD_CONTYPE, build_robot
+from ks_cli.sim.robot import PAD_CONTYPE
+from ks_cli.sim.robot_handles import build_robot
 from ks_cli.sim.tactile import TactileArray
 
 

@@ -23,7 +23,7 @@ from ks_cli.errors import KsError
 from ks_cli.io.motor_model import load_motor_model, save_motor_model
 from ks_cli.sim.mjcf import MjcfFragment
 from ks_cli.sim.motor_calibration import generate_calibration
-from ks_cli.sim.robot import build_robot
+from ks_cli.sim.robot_handles import build_robot
 from ks_cli.sim.tactile import TactileArray
 
 

@@ -24,15 +24,9 @@ from ks_cli.control.kinematics import (
 )
 from ks_cli.errors import KsError
 from ks_cli.sim.mjcf import MjcfFragment, assemble
-from ks_cli.sim.robot import (
-    RobotHandles,
-    build_robot,
-    compile_model,
-    hand_torque_limit,
-    robot_fragment,
-    robot_fragment_from_file,
-    robot_layout,
-)
+from ks_cli.sim.robot import hand_torque_limit, robot_fragment, robot_layout
+from ks_cli.sim.robot_handles import RobotHandles, build_robot, compile_model
+from ks_cli.sim.robot_import import robot_fragment_from_file
 
 
 @pytest.fixture(scope="module")

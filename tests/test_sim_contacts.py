@@ -11,7 +11,7 @@ from ks_cli.control.kinematics import fingertip_positions
 from ks_cli.sim.contacts import contact_forces
 from ks_cli.sim.mechanics import object_contact_forces, subtree_geoms
 from ks_cli.sim.mjcf import MjcfFragment
-from ks_cli.sim.robot import build_robot
+from ks_cli.sim.robot_handles import build_robot
 from ks_cli.sim.tactile import pad_contact_forces
 
 

@@ -9,7 +9,7 @@ import pytest
 from ks_cli.config import load_hand
 from ks_cli.errors import KsError
 from ks_cli.sim.mjcf import MjcfFragment, assemble
-from ks_cli.sim.robot import build_robot
+from ks_cli.sim.robot_handles import build_robot
 from ks_cli.sim.tactile import TactileArray, pad_contact_forces, pad_to_world, world_to_pad
 
 G = 9.81

@@ -238,7 +238,8 @@ class SimEnv:
             raise KsError(f"cannot import mujoco ({type(exc).__name__}: {exc}); check the MUJOCO_GL "
                           "environment variable (unset it, or use egl)") from None
         from ks_cli.sim.mjcf import compile_mjcf
-        from ks_cli.sim.robot import RobotHandles, robot_fragment, robot_layout
+        from ks_cli.sim.robot import robot_fragment, robot_layout
+        from ks_cli.sim.robot_handles import RobotHandles
         from ks_cli.sim.tactile import TactileArray
         from ks_cli.sim.world import TABLE_HEIGHT, Placement, build_world_xml
         from ks_cli.transforms import yaw_quat_wxyz

@@ -41,7 +41,8 @@ def generate_calibration(hand: HandConfig, *, n_samples: int = 400, seed: int = 
     import mujoco
 
     from ks_cli.sim.mjcf import MjcfFragment, assemble, compile_mjcf
-    from ks_cli.sim.robot import PAD_CONTYPE, RobotHandles, hand_fragment, robot_layout
+    from ks_cli.sim.robot import PAD_CONTYPE, hand_fragment, robot_layout
+    from ks_cli.sim.robot_handles import RobotHandles
     from ks_cli.sim.tactile import TactileArray
 
     if n_samples < 1:

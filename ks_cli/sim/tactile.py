@@ -100,7 +100,7 @@ class TactileArray:
     ----------
     model : mujoco.MjModel
     pad_geoms : int array, shape (P,)
-        Pad geom ids (`ks_cli.sim.robot.RobotHandles.pad_geoms`).
+        Pad geom ids (`ks_cli.sim.robot_handles.RobotHandles.pad_geoms`).
     rate_hz : float
         Sample rate (Hz), > 0.
     latency_s : float
