@@ -13,6 +13,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from ks_cli.artifacts import read_header
 from ks_cli.errors import KsError
 
 #: Candidate GMM component counts of ``ks fit`` (``--max-components 8``).
@@ -86,6 +87,16 @@ def train_motor(out: Path, hand: Any, seed: int, samples: int = 400) -> Path:
     return out
 
 
+def _built_with_seed(path: Path, seed: int | None) -> bool:
+    """True when the artifact at ``path`` is readable and records ``seed`` (None: no seed check):
+    a `--train` artifact of another seed, or a damaged one, is rebuilt rather than reused."""
+    try:
+        header = read_header(path)
+    except KsError:
+        return False
+    return seed is None or header.get("seed") == seed
+
+
 def train_from_sample(train_dir: Path, hand: Any, seed: int, n_synergies: int | None = None, *,
                       motor: bool = True, say: Callable[[str], None] | None = None) -> dict[str, Path]:
     """Build (or reuse) demos.h5, model.h5 (``model{k}.h5`` for k synergies), classifier.h5 and
@@ -100,7 +111,7 @@ def train_from_sample(train_dir: Path, hand: Any, seed: int, n_synergies: int | 
     if motor:
         steps.append(("motor", "calibrate-motor", lambda: train_motor(paths["motor"], hand, seed)))
     for name, stage, fn in steps:
-        if paths[name].exists():
+        if paths[name].exists() and _built_with_seed(paths[name], None if name == "demos" else seed):
             continue
         if say is not None:
             say(f"--train: {stage} -> {paths[name]}")

@@ -28,9 +28,12 @@ from ks_cli.control.synergy import SynergyReference
 from ks_cli.sim.task_config import TaskConfig
 from ks_cli.tasks.rollout import EpisodeOptions, run_trials
 
-#: Seed of the ``--train`` artifacts (model fit, classifier, motor calibration) that the shipped
-#: sweeps and the trial report (`ks_cli.tasks.report`) were run with.
-TRAIN_SEED = 7
+#: Seed of the ``--train`` artifacts (model fit, classifier, motor calibration) of the trial report
+#: (`ks_cli.tasks.report`) and of the ketchup sweep. The report was run with seed-5 artifacts (a
+#: stale ``build/train`` that was reused without a seed check, since fixed in
+#: `ks_cli.commands._train.train_from_sample`); 5 is therefore what reproduces it. The egg and grape
+#: sweeps were run with seed-7 artifacts (docs/tasks.md).
+TRAIN_SEED = 5
 
 
 def sweep_open_loop_squeeze(cfg: TaskConfig, hand: HandConfig, ref: SynergyReference, classifier: Any,

@@ -1,7 +1,7 @@
 """The trial report as a regression: N report-seed trials per task, with touch and with the best fixed grip.
 
 ``python -m ks_cli.tasks.report --n 10 --workers 2`` builds (or reuses) the ``--train`` artifacts
-of seed `TRAIN_SEED` (7, those of the calibration sweeps) from the shipped sample data (`ks_cli.commands._train.train_from_sample`: model,
+of seed `TRAIN_SEED` (5) from the shipped sample data (`ks_cli.commands._train.train_from_sample`: model,
 classifier, motor network), then runs, for every task of the registry and both modes (``touch``:
 tactile regulation; ``fixed``: ``--no-tactile`` with the config's swept ``open_loop_squeeze``), N
 randomised trials on the report seeds ``seed .. seed + N - 1`` (default 0.., disjoint from the
