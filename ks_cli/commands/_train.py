@@ -3,7 +3,7 @@
 ingest (`ks_cli.demos.ingest.ingest`) -> fit (`ks_cli.learning.model.fit_synergy_model`) ->
 train the classifier on the shipped cloud dataset (`ks_cli.perception.pipeline.training_samples`
 + `ClusterClassifier`) -> calibrate the motor model (`ks_cli.control.motor.calibrate_motor_model`),
-each with the defaults of its ``ks`` command and written as the same artifact, reused when present.
+each with the defaults of its ``ks`` command and written as the same artifact, reused when present and built with the same seed (otherwise rebuilt).
 """
 
 from __future__ import annotations

@@ -69,7 +69,7 @@ def run_task(
                                                                            "the tactile forces to motor currents (A)."),
     train: bool = typer.Option(False, "--train", help="Build model.h5 and classifier.h5 (and motor.h5 unless "
                                                       "--motor-model is given) from the shipped sample data first (in "
-                                                      "--train-dir; reused when present)."),
+                                                      "--train-dir; reused when built with the same --seed)."),
     train_dir: Path = typer.Option(Path("build/train"), "--train-dir", help="Folder of the --train artifacts. "
                                                                             "Default: build/train."),
     config: Optional[Path] = typer.Option(None, "--config", help="Task config TOML (default ks_cli/data/TASK.toml)."),
