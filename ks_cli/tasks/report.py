@@ -99,7 +99,7 @@ def run_block(task: str, mode: str, n: int, seed: int, *, train_dir: Path, worke
     ckpt = None
     if checkpoint_dir is not None:
         checkpoint_dir.mkdir(parents=True, exist_ok=True)
-        ckpt = checkpoint_dir / f"{task}-{mode}-n{n}-seed{seed}"
+        ckpt = checkpoint_dir / f"{task}-{mode}-n{n}-seed{seed}-train{TRAIN_SEED}"
     pool = UnitPool(workers=workers, checkpoint=ckpt, resume=True, progress=progress,
                     description=f"{task} {mode}")
     out = run_trials(cfg, hand, ref, clf, n=n, seed=seed, options=opts, workers=workers, pool=pool,
@@ -203,7 +203,8 @@ def main(argv: list[str] | None = None) -> int:
     for task in a.tasks:
         for mode in a.modes:
             old = report["tasks"].get(task, {}).get(mode)
-            if old is not None and old["options"]["n"] == a.n and old["options"]["report_seeds"][0] == a.seed:
+            if (old is not None and old["options"]["n"] == a.n and old["options"]["report_seeds"][0] == a.seed
+                    and old["options"].get("train_seed") == TRAIN_SEED):
                 print(f"{task} {mode}: kept from {a.out}", file=sys.stderr, flush=True)
                 continue
             t0 = time.perf_counter()
