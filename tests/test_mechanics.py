@@ -7,15 +7,8 @@ import numpy as np
 import pytest
 
 from ks_cli.errors import KsError
-from ks_cli.sim.mechanics import (
-    BottleParams,
-    BreakageMonitor,
-    LandingDisc,
-    PourModel,
-    chamber_centres_world,
-    in_chamber,
-    ketchup_body_xml,
-)
+from ks_cli.sim.bottle import BottleParams, LandingDisc, PourModel, ketchup_body_xml
+from ks_cli.sim.mechanics import BreakageMonitor, chamber_centres_world, in_chamber
 from ks_cli.sim.mjcf import MjcfFragment, assemble, compile_mjcf
 from ks_cli.sim.objects import CATALOGUE, object_body_xml, tray_chamber_centres
 

@@ -234,7 +234,7 @@ def test_live_pad_contacts_carry_the_pads_solref_and_the_larger_friction(hand):
     A pad-object contact must use the pad's solref/solimp (from hand.toml) and the element-wise
     larger friction of pad and object; an object-table contact keeps MuJoCo's default mixing.
     """
-    from ks_cli.sim.mechanics import BottleParams, ketchup_body_xml
+    from ks_cli.sim.bottle import BottleParams, ketchup_body_xml
     from ks_cli.sim.objects import CATALOGUE
 
     geom = hand_geometry(hand)

@@ -9,7 +9,7 @@ the reference squeezes. With touch the regulator owns the closing direction (it 
 force ``grasp.force_max``) and the reference drives the rest of the synergy space
 (`ks_cli.control.synergy.SynergyController`).
 
-Success: the ketchup that *landed on the plate* (`ks_cli.sim.mechanics.PourModel.landed_g` of the
+Success: the ketchup that *landed on the plate* (`ks_cli.sim.bottle.PourModel.landed_g` of the
 plate's body: the stream is traced from the nozzle to what it meets) lies within
 ``[target_min, target_max]`` g, and the bottle is never dropped.
 """
@@ -27,7 +27,7 @@ from ks_cli.world.catalogue import CATALOGUE
 
 
 class KetchupBottle:
-    """The squeezable bottle and its pour model (`ks_cli.sim.mechanics`) as an env mechanism."""
+    """The squeezable bottle and its pour model (`ks_cli.sim.bottle`) as an env mechanism."""
 
     fragment = None
 
@@ -36,7 +36,7 @@ class KetchupBottle:
         self.pour = None
 
     def bind(self, model: Any) -> None:
-        from ks_cli.sim.mechanics import PourModel
+        from ks_cli.sim.bottle import PourModel
 
         self.pour = PourModel(model, self.name)
 
@@ -63,7 +63,7 @@ class KetchupTask(Task):
     fragile = False   # the bottle's [object] force_limit only caps the regulator (it is not a break test)
 
     def mechanism(self, cfg: Any, spec: Any, pos: np.ndarray, yaw: float) -> tuple[Any, str | None]:
-        from ks_cli.sim.mechanics import ketchup_body_xml
+        from ks_cli.sim.bottle import ketchup_body_xml
 
         return KetchupBottle(cfg.object.kind, cfg.target.kind), ketchup_body_xml(spec, cfg.object.kind, pos, yaw_quat_wxyz(yaw))
 
