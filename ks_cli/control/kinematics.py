@@ -186,16 +186,47 @@ class HandGeometry:
     link_consts: tuple = field(default=(), repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        # per link: rot, rot @ K, rot @ K^2 (Rodrigues: R(a) = rot (I + sin a K + (1 - cos a) K^2))
-        consts = []
-        for chain in self.chains:
-            cc = []
-            for link in chain:
-                u = link.axis / np.linalg.norm(link.axis)
-                K = np.array([[0, -u[2], u[1]], [u[2], 0, -u[0]], [-u[1], u[0], 0]])
-                cc.append((link.rot, link.rot @ K, link.rot @ K @ K))
-            consts.append(tuple(cc))
-        object.__setattr__(self, "link_consts", tuple(consts))
+        # every link of all chains (finger order), stacked: rot, rot @ K, rot @ K^2 (Rodrigues:
+        # R(a) = rot (I + sin a K + (1 - cos a) K^2)), the offset, actuator, coupling, finger and
+        # axis; and the links by depth with their parents (the chains walked level by level)
+        links = [(f, j, link) for f, chain in enumerate(self.chains) for j, link in enumerate(chain)]
+        rot, rk, rk2 = [], [], []
+        for _, _, link in links:
+            u = link.axis / np.linalg.norm(link.axis)
+            K = np.array([[0, -u[2], u[1]], [u[2], 0, -u[0]], [-u[1], u[0], 0]])
+            rot.append(link.rot)
+            rk.append(link.rot @ K)
+            rk2.append(link.rot @ K @ K)
+        start = np.cumsum([0] + [len(c) for c in self.chains])
+        levels = []
+        for depth in range(max(len(c) for c in self.chains)):
+            idx = [int(start[f]) + depth for f, c in enumerate(self.chains) if len(c) > depth]
+            levels.append((np.array(idx, dtype=int), np.array(idx, dtype=int) - 1))
+        consts = _LinkConsts(
+            rot=np.array(rot), rk=np.array(rk), rk2=np.array(rk2),
+            pos=np.array([link.pos for _, _, link in links], dtype=float),
+            actuator=np.array([link.actuator for _, _, link in links], dtype=int),
+            coeff=np.array([link.coeff for _, _, link in links], dtype=float),
+            finger=np.array([f for f, _, _ in links], dtype=int),
+            axis=np.array([link.axis for _, _, link in links], dtype=float),
+            levels=tuple(levels), last=start[1:] - 1)
+        object.__setattr__(self, "link_consts", consts)
+
+
+@dataclass(frozen=True)
+class _LinkConsts:
+    """The constants of `_link_frames` and `_tip_jacobian`, stacked over the L links (finger order)."""
+
+    rot: np.ndarray
+    rk: np.ndarray
+    rk2: np.ndarray
+    pos: np.ndarray
+    actuator: np.ndarray
+    coeff: np.ndarray
+    finger: np.ndarray
+    axis: np.ndarray
+    levels: tuple
+    last: np.ndarray
 
 
 def _num(table: dict, key: str, default: float | list | None, where: str, source: str) -> np.ndarray:
@@ -355,23 +386,43 @@ def _check_theta(hand: HandConfig, theta: np.ndarray) -> np.ndarray:
     return theta
 
 
+def _link_frames(geom: HandGeometry, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rotations (L, 3, 3) and origins (L, 3) of every link in the palm frame (all chains, finger
+    order), joint angles applied: the chains walked level by level, each level one stacked
+    product (the same IEEE operations per link as the chain-by-chain loop ``p += R @ pos;
+    R = R @ R_joint``)."""
+    c = geom.link_consts
+    a = (c.coeff * theta[c.actuator]).tolist()
+    s = np.array([math.sin(x) for x in a])[:, None, None]
+    cm = np.array([1.0 - math.cos(x) for x in a])[:, None, None]
+    local = c.rot + s * c.rk + cm * c.rk2
+    R = np.empty_like(local)
+    p = np.empty((len(a), 3))
+    for depth, (idx, parent) in enumerate(c.levels):
+        if depth == 0:   # the palm frame is the identity: I @ x is x (0 + x turns a -0 offset into +0)
+            p[idx] = c.pos[idx] + 0.0
+            R[idx] = local[idx]
+        elif len(idx) == 1:   # a level of one link (the thumb's third): the 2-d products, cheaper
+            i, j = int(idx[0]), int(parent[0])
+            p[i] = p[j] + R[j] @ c.pos[i]
+            R[i] = R[j] @ local[i]
+        else:
+            p[idx] = p[parent] + np.matmul(R[parent], c.pos[idx][:, :, None])[:, :, 0]
+            R[idx] = np.matmul(R[parent], local[idx])
+    return R, p
+
+
 def _chain_frames(geom: HandGeometry, theta: np.ndarray) -> list[list[np.ndarray]]:
     """Link frames (4, 4) in the palm frame for every chain, joint angles applied."""
-    out = []
-    for chain, consts in zip(geom.chains, geom.link_consts):
-        R = np.eye(3)
-        p = np.zeros(3)
-        frames = []
-        for link, (rot, rk, rk2) in zip(chain, consts):
-            a = link.coeff * float(theta[link.actuator])
-            p = p + R @ link.pos
-            R = R @ (rot + math.sin(a) * rk + (1.0 - math.cos(a)) * rk2)
-            T = np.zeros((4, 4))
-            T[:3, :3] = R
-            T[:3, 3] = p
-            T[3, 3] = 1.0
-            frames.append(T)
-        out.append(frames)
+    R, p = _link_frames(geom, theta)
+    T = np.zeros((len(p), 4, 4))
+    T[:, :3, :3] = R
+    T[:, :3, 3] = p
+    T[:, 3, 3] = 1.0
+    out, k = [], 0
+    for chain in geom.chains:
+        out.append(list(T[k:k + len(chain)]))
+        k += len(chain)
     return out
 
 
@@ -386,15 +437,21 @@ def fingertip_frames(hand: HandConfig, theta: np.ndarray, geom: HandGeometry | N
     """Pad frames in the palm frame, shape (5, 4, 4): origin at the pad point, axes of the
     distal phalanx (``x`` flexion axis, ``y`` along the phalanx, ``z`` the pad's outward normal)."""
     geom = geom or hand_geometry(hand)
-    return _tip_frames(geom, _chain_frames(geom, _check_theta(hand, theta)))
+    R, p = _link_frames(geom, _check_theta(hand, theta))
+    return _tip_frames(geom, R, p, _tips(geom, R, p))
 
 
-def _tip_frames(geom: HandGeometry, frames: list[list[np.ndarray]]) -> np.ndarray:
-    out = np.empty((5, 4, 4))
-    for f, fr in enumerate(frames):
-        T = fr[-1].copy()
-        T[:3, 3] = T[:3, :3] @ geom.pad_point[f] + T[:3, 3]
-        out[f] = T
+def _tips(geom: HandGeometry, R: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Pad points (5, 3) in the palm frame from the link frames."""
+    last = geom.link_consts.last
+    return np.matmul(R[last], geom.pad_point[:, :, None])[:, :, 0] + p[last]
+
+
+def _tip_frames(geom: HandGeometry, R: np.ndarray, p: np.ndarray, tips: np.ndarray) -> np.ndarray:
+    out = np.zeros((len(tips), 4, 4))
+    out[:, :3, :3] = R[geom.link_consts.last]
+    out[:, :3, 3] = tips
+    out[:, 3, 3] = 1.0
     return out
 
 
@@ -425,7 +482,8 @@ def fingertip_jacobian(hand: HandConfig, theta: np.ndarray, geom: HandGeometry |
         the actuator torques balancing a force ``f_applied`` the pad exerts on an object.
     """
     geom = geom or hand_geometry(hand)
-    return _tip_jacobian(geom, _chain_frames(geom, _check_theta(hand, theta)), hand.n_joints)
+    R, p = _link_frames(geom, _check_theta(hand, theta))
+    return _tip_jacobian(geom, R, p, _tips(geom, R, p), hand.n_joints)
 
 
 def fingertip_frames_jacobian(hand: HandConfig, theta: np.ndarray,
@@ -433,44 +491,24 @@ def fingertip_frames_jacobian(hand: HandConfig, theta: np.ndarray,
     """`fingertip_frames` and `fingertip_jacobian` at one posture from one pass over the chains
     (the same numbers as the two calls; the current law needs both every control step)."""
     geom = geom or hand_geometry(hand)
-    frames = _chain_frames(geom, _check_theta(hand, theta))
-    return _tip_frames(geom, frames), _tip_jacobian(geom, frames, hand.n_joints)
+    R, p = _link_frames(geom, _check_theta(hand, theta))
+    tips = _tips(geom, R, p)
+    return _tip_frames(geom, R, p, tips), _tip_jacobian(geom, R, p, tips, hand.n_joints)
 
 
-def _tip_jacobian(geom: HandGeometry, frames: list[list[np.ndarray]], n_joints: int) -> np.ndarray:
+def _tip_jacobian(geom: HandGeometry, R: np.ndarray, p: np.ndarray, tips: np.ndarray, n_joints: int) -> np.ndarray:
     """The pad-point Jacobian (5, 3, J) from the link frames: every link's column ``w x (p - o)``
     at once (stacked products, element-wise cross), summed into its actuator in link order."""
-    finger, axes, acts, coeffs = _jacobian_consts(geom)
-    fr = np.array([T for chain in frames for T in chain])            # (L, 4, 4), all links
-    last = np.array([chain[-1] for chain in frames])                  # (5, 4, 4), the distal links
-    tips = np.matmul(last[:, :3, :3], geom.pad_point[:, :, None])[:, :, 0] + last[:, :3, 3]
-    w = np.einsum("lij,lj->li", fr[:, :3, :3], axes)
-    d = tips[finger] - fr[:, :3, 3]
+    c = geom.link_consts
+    w = np.einsum("lij,lj->li", R, c.axis)
+    d = tips[c.finger] - p
     cols = np.empty_like(w)   # np.cross(w, d), its arithmetic written out (np.cross's overhead dominates)
     cols[:, 0] = w[:, 1] * d[:, 2] - w[:, 2] * d[:, 1]
     cols[:, 1] = w[:, 2] * d[:, 0] - w[:, 0] * d[:, 2]
     cols[:, 2] = w[:, 0] * d[:, 1] - w[:, 1] * d[:, 0]
-    J = np.zeros((5, n_joints, 3))
-    np.add.at(J, (finger, acts), coeffs[:, None] * cols)   # unbuffered: in link order, as a loop adds
+    J = np.zeros((len(tips), n_joints, 3))
+    np.add.at(J, (c.finger, c.actuator), c.coeff[:, None] * cols)   # unbuffered: in link order, as a loop adds
     return J.transpose(0, 2, 1).copy()
-
-
-_JAC_CONSTS: dict[int, tuple[HandGeometry, tuple[np.ndarray, ...]]] = {}
-
-
-def _jacobian_consts(geom: HandGeometry) -> tuple[np.ndarray, ...]:
-    """Per link of all chains (finger order): finger index, joint axis, actuator, coupling."""
-    hit = _JAC_CONSTS.get(id(geom))
-    if hit is not None and hit[0] is geom:
-        return hit[1]
-    links = [(f, link) for f, chain in enumerate(geom.chains) for link in chain]
-    consts = (np.array([f for f, _ in links], dtype=int), np.array([link.axis for _, link in links], dtype=float),
-              np.array([link.actuator for _, link in links], dtype=int),
-              np.array([link.coeff for _, link in links], dtype=float))
-    if len(_JAC_CONSTS) > 64:
-        _JAC_CONSTS.clear()
-    _JAC_CONSTS[id(geom)] = (geom, consts)
-    return consts
 
 
 def tcp_in_palm(hand: HandConfig, geom: HandGeometry | None = None) -> np.ndarray:
