@@ -118,14 +118,14 @@ class CurrentLaw:
         touching = sensed > self.contact_threshold
         if touching[0] and touching[1:].any():       # anti-windup: integrate only while the pinch holds
             grip_err = float(self.grip_weights @ f_des - self.grip_weights @ sensed)
-            self.grip_correction = float(np.clip(self.grip_correction + self.ki * grip_err * dt, -2.0, 2.0))
+            self.grip_correction = float(min(max(self.grip_correction + self.ki * grip_err * dt, -2.0), 2.0))
         target = float(self.grip_weights @ f_des)
         share = f_des / target if target > 1e-9 else np.zeros_like(f_des)
         self.correction = self.grip_correction * share
         f_cmd = np.maximum(np.asarray(f_desired, dtype=float) + self.correction, 0.0)
         readings = np.zeros((5, 3))
         readings[self.grasp_idx, 0] = f_cmd                 # pad frame: [normal, t1, t2]
-        th = np.clip(np.asarray(theta, dtype=float), self.hand.lower, self.hand.upper)
+        th = np.minimum(np.maximum(np.asarray(theta, dtype=float), self.hand.lower), self.hand.upper)   # np.clip's numbers
         tips, jac = fingertip_frames_jacobian(self.hand, th, self._geom)   # one pass over the finger chains
         self.analytic_ = currents_from_forces(self.hand, th, readings_to_palm(self.hand, th, readings, frames=tips),
                                               self.params, jacobian=jac)
@@ -139,4 +139,5 @@ class CurrentLaw:
         # gains) about ``theta_ref``, the posture on the object's surface, that keeps the fingers
         # from rolling around the object while the forces squeeze it
         out[self.force_joints] = from_force[self.force_joints] + self.impedance * out[self.force_joints]
-        return np.clip(out, -self.params.current_limit, self.params.current_limit)
+        lim = self.params.current_limit
+        return np.minimum(np.maximum(out, -lim), lim)   # np.clip's numbers

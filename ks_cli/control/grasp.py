@@ -90,14 +90,21 @@ def internal_force_basis(G: np.ndarray, rcond: float = 1e-9) -> np.ndarray:
     return vt[rank:].T
 
 
+def _rows(x: np.ndarray) -> np.ndarray:
+    """``np.atleast_2d(np.asarray(x, dtype=float))`` for vectors and (n, 3) arrays, without its
+    per-call cost (a control-step path)."""
+    a = np.asarray(x, dtype=float)
+    return a if a.ndim >= 2 else a.reshape(1, -1)
+
+
 def to_contact_frames(forces: np.ndarray, normals: np.ndarray) -> np.ndarray:
     """Express forces (n, 3) in contact frames: ``[normal, |tangential|, 0]`` per contact.
 
     The normal points *into* the object (the direction a fingertip pushes). Returns shape (n, 3)
     with column 0 the normal component and column 1 the tangential magnitude.
     """
-    f = np.atleast_2d(np.asarray(forces, dtype=float))
-    nrm = np.atleast_2d(np.asarray(normals, dtype=float))
+    f = _rows(forces)
+    nrm = _rows(normals)
     # np.linalg.norm(x, axis=1) is sqrt(add.reduce(x * x, axis=1)): the same numbers, called directly
     nrm = nrm / np.maximum(np.sqrt(np.add.reduce(nrm * nrm, axis=1, keepdims=True)), 1e-12)
     fn = np.add.reduce(f * nrm, axis=1)
@@ -126,7 +133,7 @@ def friction_margin(forces: np.ndarray, mu: float | np.ndarray, min_normal: floa
     margin : array, shape (n,)
         ``1 - sqrt(F_t1^2 + F_t2^2) / (mu F_n)``: inside the cone iff ``margin >= 0``.
     """
-    f = np.atleast_2d(np.asarray(forces, dtype=float))
+    f = _rows(forces)
     fn = f[:, 0]
     ft = np.hypot(f[:, 1], f[:, 2])
     out = np.full(fn.shape, np.nan)
@@ -217,7 +224,7 @@ class GripRegulator:
     def force_target(self, forces: np.ndarray, f_wrench: float = 0.0) -> float:
         """The grip force target f* (N) for contact forces (n, 3) ``[F_n, F_t1, F_t2]``."""
         c = self.config
-        f = np.atleast_2d(forces)
+        f = _rows(forces)
         ft = np.hypot(f[:, 1], f[:, 2])
         need = float(np.max(required_normal_force(ft, self.mu, c.margin_target))) if len(f) else 0.0
         target = max(c.force_min, f_wrench, need)
@@ -246,7 +253,7 @@ class GripRegulator:
             opposing fingers' side.
         """
         c = self.config
-        f = np.atleast_2d(forces)
+        f = _rows(forces)
         self.target_ = self.force_target(f, f_wrench)
         fn = f[:, 0]
         level = float(np.mean(fn)) if grip is None else float(np.dot(np.asarray(grip, dtype=float), fn))

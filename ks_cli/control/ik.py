@@ -21,6 +21,8 @@ import math
 
 import numpy as np
 
+_EYE = {m: np.eye(m) for m in range(1, 7)}
+
 
 def vec_norm(v: np.ndarray) -> float:
     """``np.linalg.norm`` of a vector, the same number (``sqrt(v . v)``) without its overhead."""
@@ -107,7 +109,7 @@ def dls_step(
         err = err * w
     m, n = J.shape
     q_rest_a = None if (q_rest is None or null_gain <= 0.0) else np.asarray(q_rest, dtype=float)
-    eye_m = np.eye(m)
+    eye_m = _EYE[m] if m in _EYE else np.eye(m)
     # fast path (every joint free), the same arithmetic as the loop below
     dq0 = np.zeros(n) if q_rest_a is None else null_gain * (q_rest_a - q)
     dq = dq0 + J.T @ np.linalg.solve(J @ J.T + damping ** 2 * eye_m, err - J @ dq0)

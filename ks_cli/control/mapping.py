@@ -96,7 +96,8 @@ class GraspMapping:
 
 def posture(e: np.ndarray, E: np.ndarray, theta0: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
     """Joint angles ``clip(theta_0 + E e, lower, upper)`` (rad), shape (J,)."""
-    return np.clip(np.asarray(theta0) + np.asarray(E) @ np.asarray(e, dtype=float), lower, upper)
+    # np.minimum(np.maximum(.)) is np.clip's arithmetic without its per-call dispatch (a control-step path)
+    return np.minimum(np.maximum(np.asarray(theta0) + np.asarray(E) @ np.asarray(e, dtype=float), lower), upper)
 
 
 def _finger_index(fingers: tuple[str, ...]) -> tuple[int, list[int]]:

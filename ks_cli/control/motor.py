@@ -150,7 +150,7 @@ def position_loop_currents(theta_ref: np.ndarray, theta: np.ndarray, theta_dot: 
     """
     tau = kp * (np.asarray(theta_ref, dtype=float) - np.asarray(theta, dtype=float)) - kv * np.asarray(theta_dot, dtype=float)
     lim = params.current_limit
-    return np.clip(tau / params.torque_per_amp, -lim, lim)
+    return np.minimum(np.maximum(tau / params.torque_per_amp, -lim), lim)   # np.clip's numbers
 
 
 def finger_actuators(hand: HandConfig) -> list[np.ndarray]:

@@ -132,12 +132,32 @@ class SynergyPlan:
         self._std = np.sqrt(np.maximum(np.einsum("nii->ni", cov), 0.0))
 
     def mean(self, tau: float) -> np.ndarray:
-        tau = min(max(tau, 0.0), 1.0)
-        return np.array([np.interp(tau, self.grid, self._mean[:, j]) for j in range(self._mean.shape[1])])
+        return interp_rows(min(max(tau, 0.0), 1.0), self.grid, self._mean)
 
     def std(self, tau: float) -> np.ndarray:
-        tau = min(max(tau, 0.0), 1.0)
-        return np.array([np.interp(tau, self.grid, self._std[:, j]) for j in range(self._std.shape[1])])
+        return interp_rows(min(max(tau, 0.0), 1.0), self.grid, self._std)
+
+
+def interp_rows(x: float, xp: np.ndarray, fp: np.ndarray) -> np.ndarray:
+    """``np.interp(x, xp, fp[:, j])`` for every column j at once, shape (k,): numpy's arithmetic
+    (the bracketing ``xp[j] <= x < xp[j + 1]``, ``slope (x - xp[j]) + fp[j]``, the end values
+    outside and at ``xp[-1]``) with one search for all columns (a control-step path)."""
+    if not x < xp[-1]:
+        return fp[-1].copy() if x >= xp[-1] else np.full(fp.shape[1], np.nan)
+    if x < xp[0]:
+        return fp[0].copy()
+    j = int(np.searchsorted(xp, x, side="right")) - 1
+    if xp[j] == x:
+        return fp[j].copy()
+    y0, y1 = fp[j], fp[j + 1]
+    slope = (y1 - y0) / (xp[j + 1] - xp[j])
+    out = slope * (x - xp[j]) + y0
+    bad = np.isnan(out)
+    if bad.any():   # numpy's fallbacks: from the right end, then a flat segment
+        alt = slope * (x - xp[j + 1]) + y1
+        alt = np.where(np.isnan(alt) & (y0 == y1), y0, alt)
+        out = np.where(bad, alt, out)
+    return out
 
 
 @dataclass(frozen=True)
@@ -214,7 +234,7 @@ class SynergyController:
             if mode == "pour":
                 f_w = max(f_w, self.pour_force)
             s = self.regulator.update(contact, self.dt, f_wrench=f_w, grip=self.grip_w)
-            self.s = float(np.clip(s, -0.01, self.s_max))
+            self.s = float(min(max(s, -0.01), self.s_max))   # np.clip's number
             self.regulator.s = self.s
         e = e_base + self.squeeze_e(self.s) if mode in ("grip", "hold", "pour", "release", "fixed") else e_base
         self.e_cmd = e

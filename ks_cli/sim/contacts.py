@@ -12,10 +12,16 @@ pyramidal cones, whose forces must be decoded from the pyramid edges, use the pe
 `contacts_touching` lists the contacts of the state between a geom set and anything else, from
 plain Python lists: a world has a handful of contacts per step, so this is faster than numpy's
 per-call overhead, and it runs every control step.
+
+`active_contacts` reads the state's contacts once (`ContactState`: the pairs, the forces on
+geom2 and the points of every contact with constraint rows) for the consumers of one control
+step (the fingertip sensors and the breakage monitor); a contact's force does not depend on
+which other contacts are computed with it, so the numbers are those of separate calls.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -42,6 +48,45 @@ def contacts_touching(data: Any, geoms: dict[int, int]) -> list[tuple[int, int, 
         if k1 >= 0 or k2 >= 0:
             out.append((i, g1, g2, k1, k2))
     return out
+
+
+@dataclass(frozen=True)
+class ContactState:
+    """The contacts with constraint rows of one state (`active_contacts`), in contact order.
+
+    ``index`` (n,) contact indices into ``data.contact``, ``pairs`` the (geom1, geom2) of each,
+    ``force`` (n, 3) the force geom2 receives (world, N), ``normal`` (n,) the contact-frame normal
+    component (N), ``pos`` (n, 3) the contact points (m); ``row`` maps a contact index to its row.
+    """
+
+    index: list[int]
+    pairs: list[tuple[int, int]]
+    force: np.ndarray
+    normal: np.ndarray
+    pos: np.ndarray
+    row: dict[int, int]
+
+    def touching(self, geoms: dict[int, int]) -> list[tuple[int, int, int, int, int]]:
+        """`contacts_touching` of this state: ``(contact index, geom1, geom2, slot1, slot2)``."""
+        out = []
+        for i, (g1, g2) in zip(self.index, self.pairs):
+            k1, k2 = geoms.get(g1, -1), geoms.get(g2, -1)
+            if k1 >= 0 or k2 >= 0:
+                out.append((i, g1, g2, k1, k2))
+        return out
+
+
+def active_contacts(model: Any, data: Any) -> ContactState:
+    """Every contact of the state with constraint rows and its force (one pass, see the module doc)."""
+    ncon = int(data.ncon)
+    if not ncon:
+        return ContactState([], [], np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3)), {})
+    con = data.contact
+    pairs = con.geom[:ncon].tolist()
+    idx = [i for i, a in enumerate(con.efc_address[:ncon].tolist()) if a >= 0]
+    index, force, normal = contact_forces(model, data, idx)
+    return ContactState(idx, [tuple(pairs[i]) for i in idx], force, normal, con.pos[idx],
+                        {i: j for j, i in enumerate(idx)})
 
 
 def contact_forces(model: Any, data: Any, index: np.ndarray | list[int] | None = None

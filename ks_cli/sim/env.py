@@ -32,6 +32,7 @@ from ks_cli.config import HandConfig
 from ks_cli.control.grasp import friction_margin, to_contact_frames
 from ks_cli.control.ik import vec_norm
 from ks_cli.errors import KsError
+from ks_cli.sim.contacts import active_contacts
 from ks_cli.sim.tactile import pad_contact_forces
 from ks_cli.world.catalogue import ObjectSpec
 
@@ -168,12 +169,13 @@ class Monitors:
         if bad or not (np.isfinite(d.qpos).all() and np.isfinite(qvel).all()) or np.abs(qvel).max() > 1e4:
             raise EpisodeFailure("unstable", f"unstable simulation (non-finite or diverging state at t = {d.time:.3f} s)")
 
-    def check_contacts(self, phase: str, pad_forces: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
+    def check_contacts(self, phase: str, pad_forces: tuple[np.ndarray, np.ndarray, np.ndarray],
+                       contacts: Any = None) -> None:
         """Breakage, drop and slip checks at the current state; ``pad_forces`` = `pad_contact_forces`
-        of all five pads at this state."""
+        of all five pads at this state, ``contacts`` its `ks_cli.sim.contacts.active_contacts`."""
         env = self.env
         m, d = env.model, env.data
-        force = self.breakage.update(m, d)
+        force = self.breakage.update(m, d, contacts)
         spec = env.scene.object_spec
         if self.fragile and self.breakage.broken and not self.broken:
             self.broken = True
@@ -323,9 +325,10 @@ class SimEnv:
         self.steps += 1
         if self.steps % 5 == 0:
             self.monitors.check_state()
-        pad_forces = pad_contact_forces(m, d, self.h.pad_geoms)   # one pass for the sensors and the monitors
+        contacts = active_contacts(m, d)   # one pass over the contacts for the sensors and the monitors
+        pad_forces = pad_contact_forces(m, d, self.h.pad_geoms, contacts)
         if self.steps % 2 == 0:
-            self.monitors.check_contacts(phase, pad_forces)
+            self.monitors.check_contacts(phase, pad_forces, contacts)
         if d.time > self.params.max_duration:
             raise EpisodeFailure("timeout", f"episode exceeded max_duration {self.params.max_duration:g} s")
         self._last_reading = self.tactile.update(m, d, pad_forces[0])
@@ -353,7 +356,7 @@ class SimEnv:
         mujoco.mj_comPos(self.model, dk)
         site = self.h.palm_site
         mujoco.mj_jacSite(self.model, dk, self._jp, self._jr, site)
-        J = np.vstack([self._jp[:, self.h.arm_dof], self._jr[:, self.h.arm_dof]])
+        J = np.concatenate((self._jp[:, self.h.arm_dof], self._jr[:, self.h.arm_dof]))   # np.vstack's
         return dk.site_xpos[site].copy(), dk.site_xmat[site].reshape(3, 3).copy(), J
 
     # ------------------------------------------------------------------ sensing and truth

@@ -51,20 +51,25 @@ def subtree_geoms(model: Any, body: int | str) -> np.ndarray:
     return np.flatnonzero(inside[np.asarray(model.geom_bodyid)])
 
 
-def object_contact_forces(model: Any, data: Any, geoms: np.ndarray) -> dict[int, np.ndarray]:
+def object_contact_forces(model: Any, data: Any, geoms: np.ndarray, contacts: Any = None) -> dict[int, np.ndarray]:
     """Total contact force (3,) (N, world) on the object from each other geom touching it.
 
     ``geoms`` are the object's geom ids; the result maps the other geom's id to the force the
-    object receives from it.
+    object receives from it. ``contacts``: the state's `ks_cli.sim.contacts.active_contacts`
+    when the caller has them.
     """
     from ks_cli.sim.contacts import contact_forces, contacts_touching
 
     out: dict[int, np.ndarray] = {}
-    hits = [h for h in contacts_touching(data, {int(g): 0 for g in np.asarray(geoms).tolist()})
+    slots = {int(g): 0 for g in np.asarray(geoms).tolist()}
+    hits = [h for h in (contacts_touching(data, slots) if contacts is None else contacts.touching(slots))
             if (h[3] >= 0) != (h[4] >= 0)]   # the object against another geom, not itself
     if not hits:
         return out
-    _, f_on_geom2, _ = contact_forces(model, data, [h[0] for h in hits])
+    if contacts is None:
+        _, f_on_geom2, _ = contact_forces(model, data, [h[0] for h in hits])
+    else:
+        f_on_geom2 = contacts.force[[contacts.row[h[0]] for h in hits]]
     for (_, g1, g2, _, k2), f2 in zip(hits, f_on_geom2):
         if k2 >= 0:
             other, f = int(g1), f2
@@ -113,13 +118,15 @@ class BreakageMonitor:
         self.broken = False
         self.broken_time = float("nan")
 
-    def update(self, model: Any, data: Any) -> float:
-        """Process the current step; returns the filtered pair force (N)."""
-        forces = object_contact_forces(model, data, self.geoms)
+    def update(self, model: Any, data: Any, contacts: Any = None) -> float:
+        """Process the current step; returns the filtered pair force (N). ``contacts``: the
+        state's `ks_cli.sim.contacts.active_contacts` when the caller has them."""
+        forces = object_contact_forces(model, data, self.geoms, contacts)
         self.raw_force = max((math.sqrt(float(f @ f)) for f in forces.values()), default=0.0)
         self._hist[self._n % self.window_steps] = self.raw_force
         self._n += 1
-        self.force = float(self._hist[: min(self._n, self.window_steps)].mean())
+        k = min(self._n, self.window_steps)
+        self.force = float(np.add.reduce(self._hist[:k])) / k   # np.mean's arithmetic, without its overhead
         self.peak_force = max(self.peak_force, self.force)
         if not self.broken and self.force_limit is not None and self.force > self.force_limit:
             self.broken = True

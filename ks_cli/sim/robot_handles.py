@@ -182,7 +182,7 @@ class RobotHandles:
         cur = np.asarray(current, dtype=float)
         if cur.shape != self.hand_act.shape or not np.all(np.isfinite(cur)):
             raise ValueError(f"expected {self.hand_act.size} finite currents, got {cur.shape}")
-        applied = np.clip(cur, -self.hand_current_max, self.hand_current_max)
+        applied = np.minimum(np.maximum(cur, -self.hand_current_max), self.hand_current_max)   # np.clip's numbers
         data.ctrl[self.hand_act] = applied
         return applied
 

@@ -29,10 +29,11 @@ import numpy as np
 
 from ks_cli.config import HandConfig
 from ks_cli.errors import KsError
-from ks_cli.sim.contacts import contact_forces, contacts_touching
+from ks_cli.sim.contacts import ContactState, contact_forces, contacts_touching
 
 
-def pad_contact_forces(model: Any, data: Any, pad_geoms: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def pad_contact_forces(model: Any, data: Any, pad_geoms: np.ndarray, contacts: ContactState | None = None
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Contact force each pad exerts, summed over its contacts (no sensor model).
 
     Parameters
@@ -40,6 +41,7 @@ def pad_contact_forces(model: Any, data: Any, pad_geoms: np.ndarray) -> tuple[np
     model, data : mujoco.MjModel, mujoco.MjData (after ``mj_step`` / ``mj_forward``).
     pad_geoms : int array, shape (P,)
         Geom ids of the pads.
+    contacts : the state's `ks_cli.sim.contacts.active_contacts` when the caller has them.
 
     Returns
     -------
@@ -51,18 +53,23 @@ def pad_contact_forces(model: Any, data: Any, pad_geoms: np.ndarray) -> tuple[np
     """
     pad_geoms = np.asarray(pad_geoms, dtype=int)
     P = pad_geoms.size
-    hits = contacts_touching(data, {int(g): k for k, g in enumerate(pad_geoms.tolist())})
-    point = data.geom_xpos[pad_geoms].copy()
+    slots = {int(g): k for k, g in enumerate(pad_geoms.tolist())}
+    hits = contacts_touching(data, slots) if contacts is None else contacts.touching(slots)
+    point = data.geom_xpos[pad_geoms]   # a copy (fancy index)
     if not hits:
         return np.zeros((P, 3)), point, np.zeros(P, dtype=int)
-    index, f_on_geom2, normal = contact_forces(model, data, [h[0] for h in hits])
+    if contacts is None:
+        index, f_on_geom2, normal = contact_forces(model, data, [h[0] for h in hits])
+        pos = data.contact.pos[index].tolist()
+    else:
+        rows = [contacts.row[h[0]] for h in hits]
+        f_on_geom2, normal, pos = contacts.force[rows], contacts.normal[rows], contacts.pos[rows].tolist()
     # sums in Python floats over the few pad contacts, in contact order (the same IEEE operations
     # as numpy's element-wise ones, without their per-call cost)
     fsum = [[0.0, 0.0, 0.0] for _ in range(P)]
     psum = [[0.0, 0.0, 0.0] for _ in range(P)]
     ws = [0.0] * P
     cnt = [0] * P
-    pos = data.contact.pos[index].tolist()
     for (_, _, _, k1, k2), f2, w, p in zip(hits, f_on_geom2.tolist(), np.abs(normal).tolist(), pos):
         # a pad pushes with +f on geom2 when it is geom1, and receives +f when it is geom2
         for k, sign in ((k1, 1.0), (k2, -1.0)):
