@@ -9,12 +9,17 @@ tests check them against SciPy.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
 def matrix_from_quat_wxyz(q: np.ndarray) -> np.ndarray:
     """Rotation matrix (3, 3) of a quaternion (4,) ``(w, x, y, z)`` (normalised first)."""
-    w, x, y, z = np.asarray(q, dtype=float).reshape(4) / np.linalg.norm(q)
+    a = np.asarray(q, dtype=float).reshape(4)
+    # Python floats: the same IEEE operations as numpy scalars, a fraction of their cost (the
+    # control loop calls this every step); np.linalg.norm of a vector is sqrt(a . a)
+    w, x, y, z = (a / math.sqrt(float(a.dot(a)))).tolist()
     return np.array([
         [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
         [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],

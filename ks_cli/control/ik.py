@@ -33,15 +33,16 @@ def rotation_error(R_current: np.ndarray, R_target: np.ndarray) -> np.ndarray:
     """Rotation vector (3,) of ``R_target R_current^T`` (world frame), angle in [0, pi]."""
     Re = np.asarray(R_target) @ np.asarray(R_current).T
     cos = min(max((Re.trace() - 1.0) / 2.0, -1.0), 1.0)
-    angle = np.arccos(cos)
-    v = np.array([Re[2, 1] - Re[1, 2], Re[0, 2] - Re[2, 0], Re[1, 0] - Re[0, 1]])
+    angle = np.arccos(cos)   # numpy's arccos (not math.acos: their last bits differ)
+    r = Re.tolist()   # Python floats: numpy's scalar arithmetic without its per-element cost
+    v = np.array([r[2][1] - r[1][2], r[0][2] - r[2][0], r[1][0] - r[0][1]])
     if angle < 1e-9:
         return 0.5 * v
     if np.pi - angle < 1e-6:  # axis from the symmetric part
         M = (Re + np.eye(3)) / 2.0
         axis = M[:, int(np.argmax(np.diag(M)))]
         return angle * axis / np.linalg.norm(axis)
-    return angle * v / (2.0 * np.sin(angle))
+    return angle * v / (2.0 * math.sin(angle))
 
 
 def slerp_quat(q0: np.ndarray, q1: np.ndarray, u: float) -> np.ndarray:
@@ -56,7 +57,7 @@ def slerp_quat(q0: np.ndarray, q1: np.ndarray, u: float) -> np.ndarray:
         q = q0 + u * (q1 - q0)
         return q / vec_norm(q)
     th = np.arccos(d)
-    return (np.sin((1 - u) * th) * q0 + np.sin(u * th) * q1) / np.sin(th)
+    return (math.sin((1 - u) * th) * q0 + math.sin(u * th) * q1) / math.sin(th)
 
 
 def dls_step(

@@ -14,6 +14,8 @@
 
 from __future__ import annotations
 
+import bisect
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -130,34 +132,40 @@ class SynergyPlan:
         mean, cov = self.kmp.predict(self.grid, return_cov=True)
         self._mean = mean
         self._std = np.sqrt(np.maximum(np.einsum("nii->ni", cov), 0.0))
+        self._rows = (self.grid.tolist(), mean.tolist(), self._std.tolist())   # interp_rows' inputs
 
     def mean(self, tau: float) -> np.ndarray:
-        return interp_rows(min(max(tau, 0.0), 1.0), self.grid, self._mean)
+        return interp_rows(min(max(tau, 0.0), 1.0), self._rows[0], self._rows[1])
 
     def std(self, tau: float) -> np.ndarray:
-        return interp_rows(min(max(tau, 0.0), 1.0), self.grid, self._std)
+        return interp_rows(min(max(tau, 0.0), 1.0), self._rows[0], self._rows[2])
 
 
-def interp_rows(x: float, xp: np.ndarray, fp: np.ndarray) -> np.ndarray:
+def interp_rows(x: float, xp: list[float], fp: list[list[float]]) -> np.ndarray:
     """``np.interp(x, xp, fp[:, j])`` for every column j at once, shape (k,): numpy's arithmetic
-    (the bracketing ``xp[j] <= x < xp[j + 1]``, ``slope (x - xp[j]) + fp[j]``, the end values
-    outside and at ``xp[-1]``) with one search for all columns (a control-step path)."""
+    (the bracketing ``xp[j] <= x < xp[j + 1]``, ``slope (x - xp[j]) + fp[j]`` with its NaN
+    fallbacks, the end values outside and at ``xp[-1]``) in Python floats, one search for all
+    columns (a control-step path; ``xp`` increasing, ``fp`` its rows as lists)."""
+    x = float(x)
     if not x < xp[-1]:
-        return fp[-1].copy() if x >= xp[-1] else np.full(fp.shape[1], np.nan)
+        return np.array(fp[-1]) if x >= xp[-1] else np.full(len(fp[0]), np.nan)
     if x < xp[0]:
-        return fp[0].copy()
-    j = int(np.searchsorted(xp, x, side="right")) - 1
-    if xp[j] == x:
-        return fp[j].copy()
-    y0, y1 = fp[j], fp[j + 1]
-    slope = (y1 - y0) / (xp[j + 1] - xp[j])
-    out = slope * (x - xp[j]) + y0
-    bad = np.isnan(out)
-    if bad.any():   # numpy's fallbacks: from the right end, then a flat segment
-        alt = slope * (x - xp[j + 1]) + y1
-        alt = np.where(np.isnan(alt) & (y0 == y1), y0, alt)
-        out = np.where(bad, alt, out)
-    return out
+        return np.array(fp[0])
+    j = bisect.bisect_right(xp, x) - 1
+    x0 = xp[j]
+    if x0 == x:
+        return np.array(fp[j])
+    x1 = xp[j + 1]
+    out = []
+    for y0, y1 in zip(fp[j], fp[j + 1]):
+        slope = (y1 - y0) / (x1 - x0)
+        v = slope * (x - x0) + y0
+        if math.isnan(v):   # numpy's fallbacks: from the right end, then a flat segment
+            v = slope * (x - x1) + y1
+            if math.isnan(v) and y0 == y1:
+                v = y0
+        out.append(v)
+    return np.array(out)
 
 
 @dataclass(frozen=True)
