@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 _ELLIPTIC = 1   # mujoco.mjtCone.mjCONE_ELLIPTIC
+_COLS = np.arange(3)
 
 
 def contacts_touching(data: Any, geoms: dict[int, int]) -> list[tuple[int, int, int, int, int]]:
@@ -82,14 +83,14 @@ def active_contacts(model: Any, data: Any) -> ContactState:
     if not ncon:
         return ContactState([], [], np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3)), {})
     con = data.contact
-    pairs = con.geom[:ncon].tolist()
-    idx = [i for i, a in enumerate(con.efc_address[:ncon].tolist()) if a >= 0]
-    index, force, normal = contact_forces(model, data, idx)
-    return ContactState(idx, [tuple(pairs[i]) for i in idx], force, normal, con.pos[idx],
+    sel = np.flatnonzero(con.efc_address[:ncon] >= 0)
+    idx = sel.tolist()
+    _, force, normal = contact_forces(model, data, sel, con)
+    return ContactState(idx, [tuple(p) for p in con.geom[sel].tolist()], force, normal, con.pos[sel],
                         {i: j for j, i in enumerate(idx)})
 
 
-def contact_forces(model: Any, data: Any, index: np.ndarray | list[int] | None = None
+def contact_forces(model: Any, data: Any, index: np.ndarray | list[int] | None = None, con: Any = None
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Force on geom2 (world) of contacts with constraint rows.
 
@@ -97,6 +98,7 @@ def contact_forces(model: Any, data: Any, index: np.ndarray | list[int] | None =
     ----------
     index : contact indices into ``data.contact`` (each with ``efc_address >= 0``); default:
         every active contact with constraint rows.
+    con : ``data.contact`` when the caller has it.
 
     Returns
     -------
@@ -107,24 +109,24 @@ def contact_forces(model: Any, data: Any, index: np.ndarray | list[int] | None =
     import mujoco
 
     ncon = int(data.ncon)
-    con = data.contact
+    con = data.contact if con is None else con
     if index is None:
-        index = [i for i, a in enumerate(con.efc_address[:ncon].tolist()) if a >= 0] if ncon else []
-    idx = [int(i) for i in index]
-    f3 = np.zeros((len(idx), 3))
-    if not idx:
-        return np.zeros(0, dtype=int), f3, np.zeros(0)
+        index = np.flatnonzero(con.efc_address[:ncon] >= 0) if ncon else []
+    idx = np.asarray(index, dtype=int).reshape(-1)
+    if not idx.size:
+        return np.zeros(0, dtype=int), np.zeros((0, 3)), np.zeros(0)
     if int(model.opt.cone) == _ELLIPTIC:
-        efc = data.efc_force
-        adr, dim = con.efc_address, con.dim
-        for j, i in enumerate(idx):
-            a, n = int(adr[i]), min(int(dim[i]), 3)
-            f3[j, :n] = efc[a:a + n]
+        # the first min(dim, 3) rows of each contact's efc_force (normal, tangential 1, 2), gathered
+        # at once: copies, so the numbers of a per-contact slice
+        take = con.efc_address[idx][:, None] + _COLS
+        inside = _COLS < con.dim[idx][:, None]
+        f3 = np.where(inside, data.efc_force[np.where(inside, take, 0)], 0.0)
     else:
+        f3 = np.zeros((idx.size, 3))
         f6 = np.zeros(6)
-        for j, i in enumerate(idx):
+        for j, i in enumerate(idx.tolist()):
             mujoco.mj_contactForce(model, data, i, f6)
             f3[j] = f6[:3]
     frames = con.frame[idx].reshape(-1, 3, 3)
     force = np.matmul(frames.transpose(0, 2, 1), f3[:, :, None])[:, :, 0]
-    return np.array(idx, dtype=int), force, f3[:, 0].copy()
+    return idx.copy(), force, f3[:, 0].copy()
