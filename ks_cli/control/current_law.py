@@ -34,7 +34,6 @@ from ks_cli.config import HandConfig
 from ks_cli.control.kinematics import fingertip_frames_jacobian, hand_geometry
 from ks_cli.control.motor import (
     MotorParams,
-    calibration_features,
     currents_from_forces,
     finger_actuators,
     position_loop_currents,
@@ -77,7 +76,7 @@ class CurrentLaw:
         numbers as ``network.predict``, without scikit-learn's per-call overhead in the loop)."""
         net = self.network
         if self._layers is None:
-            return np.asarray(net.predict(features), dtype=float)[0]
+            return np.asarray(net.predict(np.asarray(features, dtype=float).reshape(1, -1)), dtype=float)[0]
         z = (np.asarray(features, dtype=float).ravel() - net.x_mean_) / net.x_scale_
         for i, (W, b) in enumerate(self._layers):
             z = z @ W + b
@@ -130,7 +129,8 @@ class CurrentLaw:
         self.analytic_ = currents_from_forces(self.hand, th, readings_to_palm(self.hand, th, readings, frames=tips),
                                               self.params, jacobian=jac)
         if self.network is not None:
-            self.network_ = self.network_currents(calibration_features(readings, th))
+            # calibration_features(readings, th)'s row, stacked without its checks (a control-step path)
+            self.network_ = self.network_currents(np.concatenate((readings.reshape(15), th)))
             from_force = self.network_
         else:
             from_force = self.analytic_

@@ -224,7 +224,7 @@ def _surface_normals(model: Any, data: Any, geom: int, points: np.ndarray, centr
     else:
         g = local
     out = -(g @ R.T)
-    n = np.linalg.norm(out, axis=1, keepdims=True)
+    n = np.sqrt(np.add.reduce(out * out, axis=1, keepdims=True))   # np.linalg.norm(axis=1)'s arithmetic
     fallback = np.asarray(centre, dtype=float)[None, :] - points
     return np.where(n > 1e-9, out / np.maximum(n, 1e-12), fallback)
 
@@ -337,10 +337,11 @@ class SimEnv:
     def observe(self) -> Observation:
         d, h = self.data, self.h
         mech = self.scene.mechanism
+        # an integer-array index returns a copy already
         return Observation(
-            t=float(d.time), arm_q=h.arm_q(d), hand_q=h.hand_theta(d), hand_qdot=d.qvel[h.hand_dof].copy(),
+            t=float(d.time), arm_q=d.qpos[h.arm_qpos], hand_q=d.qpos[h.hand_qpos], hand_qdot=d.qvel[h.hand_dof],
             tactile=self._last_reading.copy(),
-            pad_pos=d.site_xpos[h.pad_sites].copy(), pad_rot=d.geom_xmat[h.pad_geoms].reshape(-1, 3, 3).copy(),
+            pad_pos=d.site_xpos[h.pad_sites], pad_rot=d.geom_xmat[h.pad_geoms].reshape(-1, 3, 3),
             palm_pos=d.site_xpos[h.palm_site].copy(), palm_rot=d.site_xmat[h.palm_site].reshape(3, 3).copy(),
             mechanism=mech.state() if mech is not None else {})
 

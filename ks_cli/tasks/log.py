@@ -44,12 +44,13 @@ class EpisodeLog:
         self._rows: dict[str, list[Any]] = {k: [] for k in SERIES}
 
     def append(self, **sample: Any) -> None:
-        missing = set(SERIES) - set(sample)
-        extra = set(sample) - set(SERIES)
-        if missing or extra:
+        if sample.keys() != SERIES.keys():
+            missing = set(SERIES) - set(sample)
+            extra = set(sample) - set(SERIES)
             raise ValueError(f"episode log sample: missing {sorted(missing)}, unknown {sorted(extra)}")
+        rows = self._rows
         for k, v in sample.items():
-            self._rows[k].append(np.array(v, dtype=float, copy=True))
+            rows[k].append(np.array(v, dtype=float, copy=True))
 
     def arrays(self) -> dict[str, np.ndarray]:
         return {k: np.asarray(v, dtype=float) for k, v in self._rows.items()}
