@@ -52,11 +52,19 @@ class Move:
     duration: float
     offset: np.ndarray | None = None
     _ends: tuple[np.ndarray, np.ndarray] | None = field(default=None, init=False, repr=False)
+    _R_fixed: np.ndarray | None = field(default=None, init=False, repr=False)
 
     def at(self, t: float) -> tuple[np.ndarray, np.ndarray, float]:
         u = t / max(self.duration, MIN_JERK_EPS)
         s = min_jerk(u)
-        R = matrix_from_quat_wxyz(slerp_quat(self.q0, self.q1, s))
+        if self._R_fixed is not None:
+            R = self._R_fixed.copy()
+        else:
+            R = matrix_from_quat_wxyz(slerp_quat(self.q0, self.q1, s))
+            if np.array_equal(self.q0, self.q1):
+                # no turn: slerp gives q0 / |q0| for every s >= 0 (q1 - q0 is exactly 0), the same
+                # rotation every step of the move
+                self._R_fixed = R.copy()
         if self.offset is None:
             return self.p0 + s * (self.p1 - self.p0), R, u
         if self._ends is None:   # the object centre's end points, the same every step of the move
