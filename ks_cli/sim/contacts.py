@@ -119,8 +119,12 @@ def contact_forces(model: Any, data: Any, index: np.ndarray | list[int] | None =
         # the first min(dim, 3) rows of each contact's efc_force (normal, tangential 1, 2), gathered
         # at once: copies, so the numbers of a per-contact slice
         take = con.efc_address[idx][:, None] + _COLS
-        inside = _COLS < con.dim[idx][:, None]
-        f3 = np.where(inside, data.efc_force[np.where(inside, take, 0)], 0.0)
+        dim = con.dim[idx]
+        if dim.min() >= 3:   # every contact has friction rows (the worlds' condim 3 / 4 / 6)
+            f3 = data.efc_force[take]
+        else:
+            inside = _COLS < dim[:, None]
+            f3 = np.where(inside, data.efc_force[np.where(inside, take, 0)], 0.0)
     else:
         f3 = np.zeros((idx.size, 3))
         f6 = np.zeros(6)

@@ -180,7 +180,7 @@ class RobotHandles:
         if self.hand_actuation != "current":
             raise KsError("the hand has position servos: build it with hand_actuation='current' to drive currents")
         cur = np.asarray(current, dtype=float)
-        if cur.shape != self.hand_act.shape or not np.all(np.isfinite(cur)):
+        if cur.shape != self.hand_act.shape or not np.isfinite(cur).all():
             raise ValueError(f"expected {self.hand_act.size} finite currents, got {cur.shape}")
         applied = np.minimum(np.maximum(cur, -self.hand_current_max), self.hand_current_max)   # np.clip's numbers
         data.ctrl[self.hand_act] = applied

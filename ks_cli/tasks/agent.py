@@ -18,7 +18,7 @@ import numpy as np
 
 from ks_cli.config import HandConfig
 from ks_cli.control.grasp import RegulatorConfig, friction_margin, grip_weights
-from ks_cli.control.ik import dls_step, pose_error, slerp_quat, vec_norm
+from ks_cli.control.ik import dls_step, pose_error, rotation_error, slerp_quat, vec_norm
 from ks_cli.control.mapping import FINGER_ORDER, default_fingertips, default_pad_normals, map_grasp, posture
 from ks_cli.control.synergy import (
     ObjectPrior,
@@ -362,8 +362,9 @@ class Agent:
         t_c = time.perf_counter()
         env, ctrl = self.env, self.ctrl
         pc, Rc, J = env.palm_fk(self.q_cmd)
-        err = pose_error(pc, Rc, p_t, R_t)
-        ep_n, er_n = vec_norm(err[:3]), vec_norm(err[3:])
+        ep, er = p_t - pc, rotation_error(Rc, R_t)   # pose_error's parts (unit gains, no caps)
+        ep_n, er_n = vec_norm(ep), vec_norm(er)
+        err = np.concatenate((ep, er))
         if ep_n > 0.03 or er_n > 0.3:
             raise EpisodeFailure("unreachable", f"arm cannot follow the '{phase}' motion (tracking error "
                                  f"{ep_n * 1000:.0f} mm, {np.degrees(er_n):.0f} deg)")
