@@ -8,7 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from ks_cli.tasks.report import DOCS_END, DOCS_START, MODES, records_match, render_table, run_block
+from ks_cli.resources import task_config_path
+from ks_cli.tasks.report import DOCS_END, DOCS_START, MODES, config_fingerprint, records_match, render_table, run_block
 
 REPO = Path(__file__).resolve().parents[1]
 REPORT = REPO / "tests" / "regression" / "task_trials.json"
@@ -49,6 +50,18 @@ def test_records_match_tolerances():
     assert records_match(dict(a, peak_grip_force=3.1), a)
     assert not records_match(dict(a, peak_grip_force=3.5), a)
     assert not records_match(dict(a, success=False, failure="dropped"), a)
+
+
+def test_config_fingerprint_follows_constants_not_comments(tmp_path):
+    text = task_config_path("grape").read_text(encoding="utf-8")
+    assert "force_max = 1.5" in text
+    same = tmp_path / "same.toml"
+    same.write_text("# a comment only\n" + text, encoding="utf-8")
+    other = tmp_path / "other.toml"
+    other.write_text(text.replace("force_max = 1.5", "force_max = 1.2"), encoding="utf-8")
+    ref = config_fingerprint("grape")
+    assert len(ref) == 64 and config_fingerprint("grape", same) == ref
+    assert config_fingerprint("grape", other) != ref
 
 
 @pytest.mark.slow

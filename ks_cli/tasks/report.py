@@ -13,7 +13,10 @@ interval, failures by kind, the grip force held: range of the per-trial means an
 
 Resumable: every finished trial is checkpointed (`ks_cli.parallel.UnitPool`) under
 ``--checkpoint-dir`` (default ``build/report.ckpt``); a rerun with the same options continues
-where it stopped, and blocks already in the output file with the same options are kept.
+where it stopped, and blocks already in the output file with the same options are kept. The
+options include a fingerprint of the parsed task config and hand description
+(`config_fingerprint`), so a changed constant (a swept value, a band) reruns its blocks instead
+of keeping trials that were run under the old one.
 Progress goes to stderr. At the end the table of docs/tasks.md ("Trial report", between
 `DOCS_START` and `DOCS_END`) is regenerated from the file. ``tests/test_task_report.py`` reruns
 the first two seeds of each block and compares them with the file, and checks that the table of
@@ -23,6 +26,7 @@ docs/tasks.md is the one the file gives.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import sys
 import time
@@ -69,6 +73,31 @@ def block_summary(rows: list[Any], summ: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def config_fingerprint(task: str, task_path: str | Path | None = None, hand_path: str | Path | None = None) -> str:
+    """SHA-256 of the parsed task config and hand description (comments and layout do not count):
+    a block of the report is only kept, and a checkpoint only resumed, under the same constants."""
+    from ks_cli.config import load_hand
+    from ks_cli.sim.task_config import load_task_config
+
+    both = {"task": load_task_config(task, task_path).raw, "hand": load_hand(hand_path).raw}
+    return hashlib.sha256(json.dumps(both, sort_keys=True, default=str).encode("utf-8")).hexdigest()
+
+
+def block_options(task: str, mode: str, n: int, seed: int) -> dict[str, Any]:
+    """What identifies a block of the report: task, mode, seeds, training seed, the fixed grip's
+    squeeze and the configs' fingerprint (`config_fingerprint`)."""
+    from ks_cli.sim.task_config import load_task_config
+
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    cfg = load_task_config(task)
+    tactile = mode == "touch"
+    return {"task": task, "mode": mode, "n": n, "report_seeds": [seed, seed + n - 1], "actuation": "current",
+            "perception": True, "randomize": True, "train_seed": TRAIN_SEED,
+            "open_loop_squeeze": None if tactile else cfg.grasp.open_loop_squeeze,
+            "config_sha256": config_fingerprint(task)}
+
+
 def run_block(task: str, mode: str, n: int, seed: int, *, train_dir: Path, workers: int = 1,
               checkpoint_dir: Path | None = None, progress: bool = False) -> dict[str, Any]:
     """N trials of one task and mode; returns ``{"trials": [...], "summary": {...}, "options": {...}}``."""
@@ -93,13 +122,11 @@ def run_block(task: str, mode: str, n: int, seed: int, *, train_dir: Path, worke
     tactile = mode == "touch"
     opts = EpisodeOptions(tactile=tactile, perception=True, randomize=True, seed=seed, actuation="current",
                           motor_network=net)
-    options = {"task": task, "mode": mode, "n": n, "report_seeds": [seed, seed + n - 1], "actuation": "current",
-               "perception": True, "randomize": True, "train_seed": TRAIN_SEED,
-               "open_loop_squeeze": None if tactile else cfg.grasp.open_loop_squeeze}
+    options = block_options(task, mode, n, seed)
     ckpt = None
     if checkpoint_dir is not None:
         checkpoint_dir.mkdir(parents=True, exist_ok=True)
-        ckpt = checkpoint_dir / f"{task}-{mode}-n{n}-seed{seed}-train{TRAIN_SEED}"
+        ckpt = checkpoint_dir / f"{task}-{mode}-n{n}-seed{seed}-train{TRAIN_SEED}-cfg{options['config_sha256'][:12]}"
     pool = UnitPool(workers=workers, checkpoint=ckpt, resume=True, progress=progress,
                     description=f"{task} {mode}")
     out = run_trials(cfg, hand, ref, clf, n=n, seed=seed, options=opts, workers=workers, pool=pool,
@@ -203,8 +230,7 @@ def main(argv: list[str] | None = None) -> int:
     for task in a.tasks:
         for mode in a.modes:
             old = report["tasks"].get(task, {}).get(mode)
-            if (old is not None and old["options"]["n"] == a.n and old["options"]["report_seeds"][0] == a.seed
-                    and old["options"].get("train_seed") == TRAIN_SEED):
+            if old is not None and old["options"] == block_options(task, mode, a.n, a.seed):
                 print(f"{task} {mode}: kept from {a.out}", file=sys.stderr, flush=True)
                 continue
             t0 = time.perf_counter()
