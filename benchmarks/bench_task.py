@@ -76,7 +76,7 @@ def physics_only_rtf(task: str, actuation: str, seed: int, steps: int = 2000) ->
     home, the command held): the baseline the episode's real-time factor is compared with."""
     import mujoco
 
-    from ks_cli.control.kinematics import PANDA_HOME
+    from ks_cli.control.arm_kinematics import PANDA_HOME
     from ks_cli.tasks.rollout import build_env
 
     hand = load_hand()

@@ -9,19 +9,9 @@ import numpy as np
 import pytest
 
 from ks_cli.config import load_hand
-from ks_cli.control.kinematics import (
-    PANDA_DH,
-    PANDA_HOME,
-    PANDA_LOWER,
-    PANDA_UPPER,
-    fingertip_frames,
-    fingertip_jacobian,
-    fingertip_positions,
-    hand_geometry,
-    panda_fk,
-    panda_jacobian,
-    robot_fingertips,
-)
+from ks_cli.control.arm_kinematics import PANDA_DH, PANDA_HOME, PANDA_LOWER, PANDA_UPPER, panda_fk, panda_jacobian
+from ks_cli.control.hand_geometry import hand_geometry
+from ks_cli.control.kinematics import fingertip_frames, fingertip_jacobian, fingertip_positions, robot_fingertips
 from ks_cli.errors import KsError
 from ks_cli.sim.mjcf import MjcfFragment, assemble
 from ks_cli.sim.robot import hand_torque_limit, robot_fragment, robot_layout

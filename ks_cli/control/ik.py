@@ -8,7 +8,7 @@ One step maps a Cartesian pose error of the tool frame to a joint update::
 posture, the step clipped to a maximum joint speed and the result clipped to the joint limits;
 joints pushed against a limit are frozen and the step re-solved without them (so that the other
 joints take over the motion). The Jacobian comes from the caller (MuJoCo's ``mj_jacSite`` in the
-simulation, `ks_cli.control.kinematics.panda_jacobian` elsewhere), so the function is pure.
+simulation, `ks_cli.control.arm_kinematics.panda_jacobian` elsewhere), so the function is pure.
 
 Orientation errors are rotation vectors (axis * angle) of ``R_target R^T``, so that a 180 degree
 turn (pouring) is reached by a sequence of intermediate targets (`slerp_quat`) rather than one

@@ -55,18 +55,16 @@ from typing import Any
 import numpy as np
 
 from ks_cli.config import HandConfig
-from ks_cli.control.kinematics import (
-    FINGERS,
+from ks_cli.control.arm_kinematics import (
     PANDA_DH,
     PANDA_FLANGE_D,
     PANDA_LINK_MASSES,
     PANDA_LOWER,
     PANDA_TORQUE_LIMIT,
     PANDA_UPPER,
-    HandGeometry,
-    hand_geometry,
-    tcp_in_palm,
 )
+from ks_cli.control.hand_geometry import FINGERS, HandGeometry, hand_geometry
+from ks_cli.control.kinematics import tcp_in_palm
 from ks_cli.errors import KsError
 from ks_cli.sim.mjcf import MjcfFragment
 from ks_cli.transforms import quat_wxyz_from_matrix

@@ -241,13 +241,13 @@ def build_robot(hand: HandConfig, fragments: tuple[MjcfFragment, ...] | list[Mjc
     """Assemble the robot (or, with ``arm=False``, the hand alone with its palm at ``base_pos``)
     with extra fragments, compile it and resolve its handles: ``(model, data, handles)``.
 
-    The arm starts at `ks_cli.control.kinematics.PANDA_HOME` and the hand at its nominal posture,
+    The arm starts at `ks_cli.control.arm_kinematics.PANDA_HOME` and the hand at its nominal posture,
     servo targets equal to the posture (``mj_forward`` applied). ``hand_actuation="current"``
     builds current-driven hand motors (module doc), their currents zero.
     """
     import mujoco
 
-    from ks_cli.control.kinematics import PANDA_HOME
+    from ks_cli.control.arm_kinematics import PANDA_HOME
     from ks_cli.sim.mjcf import assemble
 
     if arm:

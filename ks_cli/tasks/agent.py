@@ -96,7 +96,8 @@ class Agent:
 
     def __init__(self, env: SimEnv, cfg: TaskConfig, hand: HandConfig, ref: SynergyReference, style: str,
                  options: AgentOptions) -> None:
-        from ks_cli.control.kinematics import PANDA_HOME, PANDA_LOWER, PANDA_UPPER, hand_geometry
+        from ks_cli.control.arm_kinematics import PANDA_HOME, PANDA_LOWER, PANDA_UPPER
+        from ks_cli.control.hand_geometry import hand_geometry
 
         self.env, self.cfg, self.hand, self.ref, self.style, self.opt = env, cfg, hand, ref, style, options
         self.geom = hand_geometry(hand)
