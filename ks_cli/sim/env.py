@@ -32,7 +32,7 @@ from ks_cli.config import HandConfig
 from ks_cli.control.grasp import friction_margin, to_contact_frames
 from ks_cli.control.ik import vec_norm
 from ks_cli.errors import KsError
-from ks_cli.sim.contacts import active_contacts
+from ks_cli.sim.contacts import active_contacts, surface_normals
 from ks_cli.sim.tactile import pad_contact_forces
 from ks_cli.world.catalogue import ObjectSpec
 
@@ -169,10 +169,10 @@ class Monitors:
         if bad or not (np.isfinite(d.qpos).all() and np.isfinite(qvel).all()) or np.abs(qvel).max() > 1e4:
             raise EpisodeFailure("unstable", f"unstable simulation (non-finite or diverging state at t = {d.time:.3f} s)")
 
-    def check_contacts(self, phase: str, pad_forces: tuple[np.ndarray, np.ndarray, np.ndarray],
-                       contacts: Any = None) -> None:
+    def check_contacts(self, phase: str, pad_forces: tuple, contacts: Any = None) -> None:
         """Breakage, drop and slip checks at the current state; ``pad_forces`` = `pad_contact_forces`
-        of all five pads at this state, ``contacts`` its `ks_cli.sim.contacts.active_contacts`."""
+        of all five pads at this state (force, point, count), ``contacts`` its
+        `ks_cli.sim.contacts.active_contacts`."""
         env = self.env
         m, d = env.model, env.data
         force = self.breakage.update(m, d, contacts)
@@ -188,7 +188,7 @@ class Monitors:
         f_world, points = pad_forces[0][gi], pad_forces[1][gi]
         # the true contact normal: from the contact point towards the object's centre is the
         # surface normal of a sphere only; the object's support geometry gives it in general
-        normals = _surface_normals(m, d, env.obj_geom, points, d.xpos[env.obj_body])
+        normals = surface_normals(m, d, env.obj_geom, points, d.xpos[env.obj_body])
         true = to_contact_frames(f_world, normals)
         mg = friction_margin(true, spec.friction)
         finite = np.isfinite(mg)
@@ -206,27 +206,6 @@ class Monitors:
             self.dropped = True
             raise EpisodeFailure("dropped", f"{env.scene.object_name} dropped during '{phase}' at t = {d.time:.2f} s "
                                  f"(moved {moved * 100:.1f} cm in the hand)")
-
-
-def _surface_normals(model: Any, data: Any, geom: int, points: np.ndarray, centre: np.ndarray) -> np.ndarray:
-    """Inward surface normals (pad -> object) at contact points on the object's first geom: the
-    gradient of the ellipsoid's implicit function for an ellipsoid; the radial direction for a
-    sphere; for a cylinder the horizontal radial direction (in the body frame)."""
-    R = data.geom_xmat[geom].reshape(3, 3)
-    c = data.geom_xpos[geom]
-    local = (np.asarray(points, dtype=float) - c) @ R
-    gtype = int(model.geom_type[geom])
-    size = np.asarray(model.geom_size[geom], dtype=float)
-    if gtype == 4:                       # ellipsoid: grad (x/a)^2 + ... = 2 x / a^2
-        g = local / (size[None, :3] ** 2)
-    elif gtype == 5:                     # cylinder: radial in the body's xy plane
-        g = local * np.array([1.0, 1.0, 0.0])
-    else:
-        g = local
-    out = -(g @ R.T)
-    n = np.sqrt(np.add.reduce(out * out, axis=1, keepdims=True))   # np.linalg.norm(axis=1)'s arithmetic
-    fallback = np.asarray(centre, dtype=float)[None, :] - points
-    return np.where(n > 1e-9, out / np.maximum(n, 1e-12), fallback)
 
 
 class SimEnv:
@@ -337,8 +316,7 @@ class SimEnv:
     def observe(self) -> Observation:
         d, h = self.data, self.h
         mech = self.scene.mechanism
-        # an integer-array index returns a copy already
-        return Observation(
+        return Observation(   # (an integer-array index returns a copy already)
             t=float(d.time), arm_q=d.qpos[h.arm_qpos], hand_q=d.qpos[h.hand_qpos], hand_qdot=d.qvel[h.hand_dof],
             tactile=self._last_reading.copy(),
             pad_pos=d.site_xpos[h.pad_sites], pad_rot=d.geom_xmat[h.pad_geoms].reshape(-1, 3, 3),
