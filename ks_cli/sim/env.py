@@ -262,9 +262,6 @@ class SimEnv:
         self._dkin = mujoco.MjData(self.model)
         self._jp = np.zeros((3, self.model.nv))
         self._jr = np.zeros((3, self.model.nv))
-        dof = self.h.arm_dof   # a slice when the arm's dofs are consecutive (a view instead of a gather)
-        self._arm_cols = slice(int(dof[0]), int(dof[-1]) + 1) if dof.size and np.array_equal(
-            dof, np.arange(dof[0], dof[-1] + 1)) else dof
         self.steps = 0
         self.physics_time = 0.0
         self.monitors = Monitors(self)
@@ -338,7 +335,7 @@ class SimEnv:
         mujoco.mj_comPos(self.model, dk)
         site = self.h.palm_site
         mujoco.mj_jacSite(self.model, dk, self._jp, self._jr, site)
-        J = np.concatenate((self._jp[:, self._arm_cols], self._jr[:, self._arm_cols]))   # np.vstack's
+        J = np.concatenate((self._jp[:, self.h.arm_dof], self._jr[:, self.h.arm_dof]))   # np.vstack's
         return dk.site_xpos[site].copy(), dk.site_xmat[site].reshape(3, 3).copy(), J
 
     # ------------------------------------------------------------------ sensing and truth
