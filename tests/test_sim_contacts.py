@@ -8,7 +8,7 @@ import pytest
 
 from ks_cli.config import load_hand
 from ks_cli.control.kinematics import fingertip_positions
-from ks_cli.sim.contacts import contact_forces
+from ks_cli.sim.contacts import active_contacts, contact_forces
 from ks_cli.sim.mechanics import object_contact_forces, subtree_geoms
 from ks_cli.sim.mjcf import MjcfFragment
 from ks_cli.sim.robot_handles import build_robot
@@ -85,6 +85,14 @@ def test_vectorised_contact_forces_equal_the_per_contact_loop(cone):
         assert o_new.keys() == o_ref.keys()
         for g in o_ref:
             np.testing.assert_array_equal(o_new[g], o_ref[g])
+        # the one pass of a control step (`active_contacts`) shared by both consumers: the same numbers
+        cs = active_contacts(model, data)
+        for a, b in zip(pad_contact_forces(model, data, H.pad_geoms, cs), ref):
+            np.testing.assert_array_equal(a, b)
+        o_cs = object_contact_forces(model, data, ball, cs)
+        assert o_cs.keys() == o_ref.keys()
+        for g in o_ref:
+            np.testing.assert_array_equal(o_cs[g], o_ref[g])
         touched += int(new[2].sum() > 0)
     assert touched > 100   # the check ran on states with pad contacts
     idx, f, fn = contact_forces(model, data)

@@ -1,0 +1,62 @@
+"""The control step's fast forms compute the reference forms' numbers, bit for bit: the KMP
+reference's one-search interpolation (`interp_rows`) against ``np.interp`` per column, and the
+level-by-level finger chains against the chain-by-chain loop they replaced."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ks_cli.config import load_hand
+from ks_cli.control.hand_geometry import hand_geometry
+from ks_cli.control.kinematics import fingertip_frames_jacobian, hand_link_frames
+from ks_cli.control.synergy import interp_rows
+
+
+def test_interp_rows_is_np_interp_per_column():
+    rng = np.random.default_rng(0)
+    xp = np.linspace(0.0, 1.0, 201)
+    fp = rng.normal(size=(201, 3)) * 10.0 ** rng.uniform(-3, 3, (201, 3))
+    fp[50:55, 1] = np.inf            # non-finite segments take numpy's fallbacks
+    xs = np.concatenate([rng.uniform(-0.1, 1.1, 3000), xp, [0.0, 1.0, np.nextafter(1.0, 0.0), 0.2501, 0.2499]])
+    for x in xs.tolist():
+        want = np.array([np.interp(x, xp, fp[:, j]) for j in range(3)])
+        got = interp_rows(x, xp.tolist(), fp.tolist())
+        assert got.tobytes() == want.tobytes(), x
+
+
+def _reference_chain_frames(geom, theta):
+    """The chain-by-chain loop: ``p += R @ pos; R = R @ (rot + sin a rot K + (1 - cos a) rot K^2)``."""
+    out = {}
+    for chain in geom.chains:
+        R, p = np.eye(3), np.zeros(3)
+        for link in chain:
+            u = link.axis / np.linalg.norm(link.axis)
+            K = np.array([[0, -u[2], u[1]], [u[2], 0, -u[0]], [-u[1], u[0], 0]])
+            a = link.coeff * float(theta[link.actuator])
+            p = p + R @ link.pos
+            R = R @ (link.rot + math.sin(a) * (link.rot @ K) + (1.0 - math.cos(a)) * (link.rot @ K @ K))
+            T = np.eye(4)
+            T[:3, :3], T[:3, 3] = R, p
+            out[link.name] = T
+    return out
+
+
+def test_level_by_level_chains_equal_the_chain_loop():
+    hand = load_hand()
+    geom = hand_geometry(hand)
+    rng = np.random.default_rng(1)
+    for i in range(300):
+        theta = rng.uniform(hand.lower, hand.upper) * (rng.random(hand.n_joints) > 0.3 * (i % 2))
+        ref = _reference_chain_frames(geom, theta)
+        got = hand_link_frames(hand, theta, geom)
+        assert got.keys() == ref.keys()
+        for name in ref:
+            assert got[name].tobytes() == ref[name].tobytes(), (i, name)
+        tips, J = fingertip_frames_jacobian(hand, theta, geom)
+        for f, chain in enumerate(geom.chains):
+            T = ref[chain[-1].name]
+            np.testing.assert_array_equal(tips[f, :3, :3], T[:3, :3])
+            np.testing.assert_array_equal(tips[f, :3, 3], T[:3, :3] @ geom.pad_point[f] + T[:3, 3])
+        assert J.shape == (5, 3, hand.n_joints) and np.isfinite(J).all()
