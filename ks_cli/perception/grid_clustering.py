@@ -27,15 +27,6 @@ from ks_cli.perception.clustering import _components, rank_clusters
 _PIXEL_OFFSETS = ((0, 1), (1, 0), (1, 1), (1, -1))
 
 
-def _pixel_pairs(grid: np.ndarray, dr: int, dc: int) -> tuple[np.ndarray, np.ndarray]:
-    """Values of ``grid`` at each pixel and at its neighbour (dr, dc), flattened (both in the image)."""
-    h, w = grid.shape
-    c0, c1 = (0, w - dc) if dc >= 0 else (-dc, w)
-    a = grid[: h - dr, c0:c1]
-    b = grid[dr:, c0 + dc:c1 + dc]
-    return a.reshape(-1), b.reshape(-1)
-
-
 def organised_clusters(
     points: np.ndarray,
     pixel_node: np.ndarray,
@@ -68,26 +59,39 @@ def organised_clusters(
     if rows.size:  # only the image's bounding box of clustered pixels matters
         pn = pn[rows[0]:rows[-1] + 1, cols[0]:cols[-1] + 1]
     tol2 = float(tolerance) ** 2
+    # only the clustered pixels: their flat positions in the image padded by one free pixel, the
+    # neighbour (dr, dc) of each by one offset (no bounds checks), one gather per coordinate
+    hp, wp = pn.shape[0] + 2, pn.shape[1] + 2
+    padded = np.full((hp, wp), -1, dtype=np.int64)
+    padded[1:-1, 1:-1] = pn
+    flat = padded.reshape(-1)
+    pos = np.flatnonzero(flat >= 0)
+    a = flat[pos]
+    xyz = [np.ascontiguousarray(points[:, k]) for k in range(3)]
+    pa = [c[a] for c in xyz]
     ei, ej = [], []
     for dr, dc in _PIXEL_OFFSETS:
-        a, b = _pixel_pairs(pn, dr, dc)
-        ok = np.flatnonzero((a >= 0) & (b >= 0) & (a != b))
-        a, b = a[ok], b[ok]
-        d = points[a] - points[b]
-        near = np.einsum("ij,ij->i", d, d) < tol2
-        ei.append(a[near])
-        ej.append(b[near])
+        b = flat[pos + (dr * wp + dc)]
+        ok = np.flatnonzero((b >= 0) & (b != a))
+        ai, bi = a[ok], b[ok]
+        d2 = np.zeros(ok.size)
+        for c, ca in zip(xyz, pa):
+            diff = ca[ok] - c[bi]
+            d2 += diff * diff
+        near = d2 < tol2
+        ei.append(ai[near])
+        ej.append(bi[near])
     i, j = np.concatenate(ei), np.concatenate(ej)
     comp = _components(n, i, j) if i.size else np.arange(n)
-    # rim: nodes with a pixel neighbour outside their component (another component or no node)
-    pc = np.where(pn >= 0, comp[np.maximum(pn, 0)], -1)
+    # rim: nodes with a pixel neighbour outside their component (another component or no node),
+    # over the 8 neighbours of every clustered pixel
+    pc = np.full(flat.size, -1, dtype=np.int64)
+    ca = comp[a]
+    pc[pos] = ca
     rim = np.zeros(n, dtype=bool)
     for dr, dc in _PIXEL_OFFSETS:
-        a, b = _pixel_pairs(pn, dr, dc)
-        ca, cb = _pixel_pairs(pc, dr, dc)
-        differ = ca != cb
-        rim[a[differ & (a >= 0)]] = True
-        rim[b[differ & (b >= 0)]] = True
+        off = dr * wp + dc
+        rim[a[(pc[pos + off] != ca) | (pc[pos - off] != ca)]] = True
     r = np.flatnonzero(rim)
     if r.size > 1:
         pairs = cKDTree(points[r]).query_pairs(float(tolerance), output_type="ndarray")
