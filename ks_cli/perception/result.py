@@ -107,30 +107,7 @@ class PerceptionResult:
         out[self.input_index] = self.cluster_labels[self.cell_of]
         if self._input is None or self.input_shape is None:
             return out
-        h, w = self.input_shape
-        full = np.asarray(self._input, dtype=np.float64).reshape(h, w, 3)
-        s = self._stride
-        lab = out.reshape(h, w)
-        kept = full[::s, ::s]
-        kept_lab = lab[::s, ::s]
-        hk, wk = kept_lab.shape
-        best_d = np.full((h, w), self._link ** 2)
-        filled = np.full((h, w), -1, dtype=np.int64)
-        # each skipped pixel looks at the kept pixels at the corners of its s x s cell and takes
-        # the label of the nearest one within the clustering tolerance (NaN never matches)
-        for dr in (0, 1):
-            for dc in (0, 1):
-                rows = np.minimum(np.arange(h) // s + dr, hk - 1)
-                cols = np.minimum(np.arange(w) // s + dc, wk - 1)
-                cand = kept[rows][:, cols]
-                d = full - cand
-                d *= d
-                dist = d.sum(axis=2)
-                better = dist < best_d  # False where either point is NaN
-                best_d[better] = dist[better]
-                filled[better] = kept_lab[rows][:, cols][better]
-        filled[::s, ::s] = kept_lab
-        return filled.reshape(-1)
+        return fill_skipped_pixels(out.reshape(self.input_shape), self._input, self._stride, self._link)
 
     def summary(self) -> dict[str, Any]:
         """The JSON summary of issue 4 (``n_input_points``, ``n_dropped_invalid``, ``planes``, ``objects``, ...)."""
@@ -157,3 +134,78 @@ def _count_invalid(points: np.ndarray) -> int:
     total = arr[:, :, 0] + arr[:, :, 1]
     total += arr[:, :, 2]
     return int(total.size - np.count_nonzero(np.isfinite(total)))
+
+
+def fill_skipped_pixels(lab: np.ndarray, points: np.ndarray, stride: int, link: float) -> np.ndarray:
+    """Full-resolution mask (H * W,) of an organised cloud perceived with ``stride`` s: ``lab``
+    (H, W) holds the labels of the kept pixels (every s-th per axis); each skipped pixel takes the
+    label of the nearest of the kept pixels at the corners of its s x s cell ((0, 0), (0, 1),
+    (1, 0), (1, 1), clipped at the image border; the first of equals) when it lies within ``link``
+    of the pixel's point, else -1. Only the cells with an object label at a corner can get one,
+    so only their pixels are computed (a gather of a few tens of thousands of pixels instead of
+    four passes over the image); `_fill_skipped_pixels_reference` is the whole-image version."""
+    h, w = lab.shape
+    s = int(stride)
+    kept_lab = np.ascontiguousarray(lab[::s, ::s])
+    hk, wk = kept_lab.shape
+    filled = np.full((h, w), -1, dtype=np.int64)
+    obj = kept_lab >= 0
+    r1, c1 = np.minimum(np.arange(hk) + 1, hk - 1), np.minimum(np.arange(wk) + 1, wk - 1)
+    cand = obj | obj[:, c1] | obj[r1] | obj[r1][:, c1]  # cells with an object at one of their corners
+    bi, bj = np.nonzero(cand)
+    if bi.size:
+        # the pixels of those cells (row-major within the cell), inside the image
+        dr, dc = np.divmod(np.arange(s * s), s)
+        rows = (bi[:, None] * s + dr[None, :]).reshape(-1)
+        cols = (bj[:, None] * s + dc[None, :]).reshape(-1)
+        inside = (rows < h) & (cols < w)
+        rows, cols = rows[inside], cols[inside]
+        flat = np.asarray(points).reshape(h * w, 3)
+        pix_at = rows * w + cols
+        kept_at = (np.arange(0, h, s)[:, None] * w + np.arange(0, w, s)[None, :]).reshape(-1)
+        # per coordinate: 1-D gathers (float64, exact for float32 input)
+        pix = [flat[pix_at, k].astype(np.float64) for k in range(3)]
+        kept = [flat[kept_at, k].astype(np.float64) for k in range(3)]
+        kl = kept_lab.reshape(-1)
+        kr, kc = rows // s, cols // s
+        best_d = np.full(rows.size, float(link) ** 2)
+        best = np.full(rows.size, -1, dtype=np.int64)
+        for er, ec in ((0, 0), (0, 1), (1, 0), (1, 1)):
+            k = np.minimum(kr + er, hk - 1) * wk + np.minimum(kc + ec, wk - 1)
+            dist = np.zeros(rows.size)
+            for a, b in zip(pix, kept):
+                d = a - b[k]
+                d *= d
+                dist += d
+            better = np.flatnonzero(dist < best_d)  # not where either point is NaN
+            best_d[better] = dist[better]
+            best[better] = kl[k[better]]
+        filled[rows, cols] = best
+    filled[::s, ::s] = kept_lab
+    return filled.reshape(-1)
+
+
+def _fill_skipped_pixels_reference(lab: np.ndarray, points: np.ndarray, stride: int, link: float) -> np.ndarray:
+    """`fill_skipped_pixels` over the whole image (four full-resolution passes): the reference
+    the fast version is tested against."""
+    h, w = lab.shape
+    full = np.asarray(points, dtype=np.float64).reshape(h, w, 3)
+    s = int(stride)
+    kept = full[::s, ::s]
+    kept_lab = lab[::s, ::s]
+    hk, wk = kept_lab.shape
+    best_d = np.full((h, w), float(link) ** 2)
+    filled = np.full((h, w), -1, dtype=np.int64)
+    for dr in (0, 1):
+        for dc in (0, 1):
+            rows = np.minimum(np.arange(h) // s + dr, hk - 1)
+            cols = np.minimum(np.arange(w) // s + dc, wk - 1)
+            cand = kept[rows][:, cols]
+            d = full - cand
+            d *= d
+            dist = d.sum(axis=2)
+            better = dist < best_d  # False where either point is NaN
+            best_d[better] = dist[better]
+            filled[better] = kept_lab[rows][:, cols][better]
+    filled[::s, ::s] = kept_lab
+    return filled.reshape(-1)
