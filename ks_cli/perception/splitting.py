@@ -58,13 +58,10 @@ def _cells(points: np.ndarray, labels: np.ndarray, cell: float,
     return inverse, ijk[first], labels[first], dims, sk[starts]
 
 
-def smallest_eigenvectors(a11: np.ndarray, a12: np.ndarray, a13: np.ndarray, a22: np.ndarray, a23: np.ndarray,
-                         a33: np.ndarray) -> np.ndarray:
-    """Unit eigenvectors (C, 3) of the smallest eigenvalue of C symmetric 3 x 3 matrices given by
-    their six entries, in closed form: the eigenvalue by the trigonometric solution of the
-    characteristic cubic (Smith 1961), the vector as the longest cross product of two rows of
-    A - lambda I. About 20 vectorised passes instead of a batched ``eigh`` (several times faster
-    for thousands of matrices). Isotropic matrices give (0, 0, 1)."""
+def smallest_eigenvalues(a11: np.ndarray, a12: np.ndarray, a13: np.ndarray, a22: np.ndarray, a23: np.ndarray,
+                        a33: np.ndarray) -> np.ndarray:
+    """Smallest eigenvalue (C,) of C symmetric 3 x 3 matrices given by their six entries: the
+    trigonometric solution of the characteristic cubic (Smith 1961)."""
     q = (a11 + a22 + a33) / 3.0
     p1 = a12 * a12 + a13 * a13 + a23 * a23
     b11, b22, b33 = a11 - q, a22 - q, a33 - q
@@ -73,19 +70,43 @@ def smallest_eigenvectors(a11: np.ndarray, a12: np.ndarray, a13: np.ndarray, a22
     det = (b11 * (b22 * b33 - a23 * a23) - a12 * (a12 * b33 - a23 * a13) + a13 * (a12 * a23 - b22 * a13))
     r = np.clip(det / (2.0 * safe ** 3), -1.0, 1.0)
     lam = q + 2.0 * p * np.cos(np.arccos(r) / 3.0 + 2.0 * np.pi / 3.0)
-    r0 = np.stack([a11 - lam, a12, a13], axis=1)
-    r1 = np.stack([a12, a22 - lam, a23], axis=1)
-    r2 = np.stack([a13, a23, a33 - lam], axis=1)
-    cands = np.stack([np.cross(r0, r1), np.cross(r0, r2), np.cross(r1, r2)], axis=1)  # (C, 3, 3)
-    norms = np.einsum("ijk,ijk->ij", cands, cands)
-    best = np.argmax(norms, axis=1)
-    v = cands[np.arange(len(best)), best]
-    n = np.sqrt(norms[np.arange(len(best)), best])
-    out = np.zeros_like(v)
+    return lam
+
+
+def smallest_eigenvectors(a11: np.ndarray, a12: np.ndarray, a13: np.ndarray, a22: np.ndarray, a23: np.ndarray,
+                         a33: np.ndarray) -> np.ndarray:
+    """Unit eigenvectors (C, 3) of the smallest eigenvalue of C symmetric 3 x 3 matrices given by
+    their six entries, in closed form: the eigenvalue by the trigonometric solution of the
+    characteristic cubic (Smith 1961, `smallest_eigenvalues`), the vector as the longest cross
+    product of two rows of A - lambda I. About 20 vectorised passes instead of a batched ``eigh``
+    (several times faster for thousands of matrices). Isotropic matrices give (0, 0, 1)."""
+    lam = smallest_eigenvalues(a11, a12, a13, a22, a23, a33)
+    return np.stack(_eigenvector_columns(a11, a12, a13, a22, a23, a33, lam), axis=1)
+
+
+def _eigenvector_columns(a11, a12, a13, a22, a23, a33, lam) -> list[np.ndarray]:
+    """The unit eigenvector of eigenvalue ``lam`` as three coordinate columns: the longest of the
+    cross products of the rows of A - lam I (r0 x r1, r0 x r2, r1 x r2, the first on ties),
+    normalised; (0, 0, 1) where all vanish. Element-wise on the six entries (no (C, 3) stacks)."""
+    b11, b22, b33 = a11 - lam, a22 - lam, a33 - lam
+    # r0 = (b11, a12, a13), r1 = (a12, b22, a23), r2 = (a13, a23, b33); np.cross's formulas
+    cands = [
+        (a12 * a23 - a13 * b22, a13 * a12 - b11 * a23, b11 * b22 - a12 * a12),  # r0 x r1
+        (a12 * b33 - a13 * a23, a13 * a13 - b11 * b33, b11 * a23 - a12 * a13),  # r0 x r2
+        (b22 * b33 - a23 * a23, a23 * a13 - a12 * b33, a12 * a23 - b22 * a13),  # r1 x r2
+    ]
+    norms = [x * x + y * y + z * z for x, y, z in cands]
+    best = norms[0].copy()
+    v = [c.copy() for c in cands[0]]
+    for cand, nrm in zip(cands[1:], norms[1:]):
+        better = nrm > best  # arg-max: the first of equal norms
+        best[better] = nrm[better]
+        for k in range(3):
+            v[k][better] = cand[k][better]
+    n = np.sqrt(best)
     ok = n > 1e-300
-    out[ok] = v[ok] / n[ok, None]
-    out[~ok] = (0.0, 0.0, 1.0)
-    return out
+    safe = np.where(ok, n, 1.0)
+    return [np.where(ok, v[k] / safe, 0.0 if k < 2 else 1.0) for k in range(3)]
 
 
 def _components(n: int, i: np.ndarray, j: np.ndarray) -> np.ndarray:
@@ -163,11 +184,10 @@ def split_clusters(
     n_s = moments[:, 0]
     mean = moments[:, 1:4] / n_s[:, None]
     cov = [moments[:, 4 + k] / n_s - mean[:, a] * mean[:, b] for k, (a, b) in enumerate(pairs)]
-    normals = smallest_eigenvectors(*cov)
+    nrm = _eigenvector_columns(*cov, smallest_eigenvalues(*cov))  # unit normals, per coordinate
     # per coordinate column (contiguous gathers and element-wise products, no (E, 3) temporaries)
     vp = np.asarray(viewpoint, dtype=float)
     cen = [s[:, k] / cnt for k in range(3)]
-    nrm = [np.ascontiguousarray(normals[:, k]) for k in range(3)]
     sign = np.where(nrm[0] * (vp[0] - cen[0]) + nrm[1] * (vp[1] - cen[1]) + nrm[2] * (vp[2] - cen[2]) < 0, -1.0, 1.0)
     nrm = [v * sign for v in nrm]
     # LCCP extended convexity: keep convex links and concave ones flatter than the tolerance
@@ -199,8 +219,10 @@ def split_clusters(
         seg = _merge_contained(seg, inv, pts, ei, ej, np.asarray(table, dtype=float), float(cell))
     point_seg = seg[inv]
     # renumber by decreasing size, ties by lowest point index; drop pieces still too small
-    _, point_seg, sizes = np.unique(point_seg, return_inverse=True, return_counts=True)
-    point_seg = point_seg.ravel()
+    counts = np.bincount(point_seg)
+    present = counts > 0
+    point_seg = (np.cumsum(present) - 1)[point_seg]  # np.unique's inverse, without a sort
+    sizes = counts[present]
     first = np.full(sizes.size, len(point_seg), dtype=np.int64)
     np.minimum.at(first, point_seg, np.arange(len(point_seg)))
     ranked = [c for c in np.lexsort((first, -sizes)) if sizes[c] >= max(1, min_size)]
@@ -254,11 +276,15 @@ def _merge_contained(seg: np.ndarray, inv: np.ndarray, pts: np.ndarray, ei: np.n
     each other's footprint."""
     from scipy.spatial import ConvexHull, QhullError
 
+    from ks_cli.perception.support import _hull_candidates
+
     a, b = seg[ei], seg[ej]
     cross = a != b
     if not cross.any():
         return seg
-    pairs = np.unique(np.stack([np.minimum(a[cross], b[cross]), np.maximum(a[cross], b[cross])], axis=1), axis=0)
+    F = int(seg.max()) + 1
+    key = np.unique(np.minimum(a[cross], b[cross]) * F + np.maximum(a[cross], b[cross]))  # sorted (lo, hi) pairs
+    pairs = np.stack([key // F, key % F], axis=1)
     n = table[:3]
     u = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
     u /= np.linalg.norm(u)
@@ -278,7 +304,7 @@ def _merge_contained(seg: np.ndarray, inv: np.ndarray, pts: np.ndarray, ei: np.n
             return True
         if y not in hulls:
             try:
-                hulls[y] = ConvexHull(uv[members[y]]).equations
+                hulls[y] = ConvexHull(_hull_candidates(uv[members[y]])).equations  # the same hull, fewer points
             except (QhullError, ValueError):
                 hulls[y] = None
         eq = hulls[y]
@@ -292,7 +318,6 @@ def _merge_contained(seg: np.ndarray, inv: np.ndarray, pts: np.ndarray, ei: np.n
     if not join:
         return seg
     j = np.asarray(join)
-    F = int(seg.max()) + 1
     return _components(F, j[:, 0], j[:, 1])[seg]
 
 
