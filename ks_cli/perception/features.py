@@ -83,9 +83,13 @@ def min_area_rectangle(uv: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     edges = np.concatenate([hull[1:], hull[:1]]) - hull
     angles = np.unique(np.mod(np.arctan2(edges[:, 1], edges[:, 0]), np.pi / 2))
     c, s = np.cos(angles), np.sin(angles)
-    # coordinates of hull points in each candidate frame: (A, M)
-    x = hull[None, :, 0] * c[:, None] + hull[None, :, 1] * s[:, None]
-    y = -hull[None, :, 0] * s[:, None] + hull[None, :, 1] * c[:, None]
+    # coordinates of hull points in each candidate frame: (A, M), built in place (the same
+    # roundings as hx c + hy s and -hx s + hy c)
+    hx, hy = np.ascontiguousarray(hull[:, 0]), np.ascontiguousarray(hull[:, 1])
+    x = np.multiply.outer(c, hx)
+    x += np.multiply.outer(s, hy)
+    y = np.multiply.outer(c, hy)
+    y -= np.multiply.outer(s, hx)
     wx, wy = x.max(1) - x.min(1), y.max(1) - y.min(1)
     k = int(np.argmin(wx * wy))
     cx, cy = (x[k].max() + x[k].min()) / 2, (y[k].max() + y[k].min()) / 2

@@ -67,31 +67,43 @@ def choose_table(planes: list[Plane], points: np.ndarray, up: np.ndarray, max_ti
     return idx, p
 
 
-def _hull_candidates(uv: np.ndarray) -> np.ndarray:
-    """The 2-D points (M, 2) that can be vertices of their convex hull (Akl-Toussaint): points
-    strictly inside the octagon of the extreme points along u, v, u + v and u - v are dropped, so
-    that Qhull sees a few thousand points instead of the table's tens of thousands (same hull).
-    Element-wise on the two coordinate columns (no small matrix products, which a threaded BLAS
-    starts slowly on a busy machine)."""
-    if len(uv) < 64:
-        return uv
+def _octagon(uv: np.ndarray) -> np.ndarray | None:
+    """(K, 2) counter-clockwise polygon (K <= 8) of the extreme points of 2-D points (M, 2) along
+    u, u + v, v, -(u - v), -u, -(u + v), -v, u - v (consecutive repeats dropped); None when it has
+    fewer than 3 vertices. Its vertices are points of the set on their convex hull, so the
+    octagon lies inside the hull (Akl-Toussaint)."""
     u, v = np.ascontiguousarray(uv[:, 0]), np.ascontiguousarray(uv[:, 1])
     s, d = u + v, u - v
-    # counter-clockwise extremes: +u, +(u + v), +v, -(u - v), -u, -(u + v), -v, +(u - v)
     ext = np.array([u.argmax(), s.argmax(), v.argmax(), d.argmin(), u.argmin(), s.argmin(), v.argmin(), d.argmax()])
     ext = ext[np.r_[True, ext[1:] != ext[:-1]]]
     if ext.size > 1 and ext[0] == ext[-1]:
         ext = ext[:-1]
-    if ext.size < 3:
-        return uv
-    poly = uv[ext]
+    return None if ext.size < 3 else uv[ext]
+
+
+def _strictly_inside(uv: np.ndarray, poly: np.ndarray, margin: float) -> np.ndarray:
+    """(M,) mask of the 2-D points more than about ``margin`` inside every edge of the convex
+    counter-clockwise polygon ``poly``: cross(edge, p - vertex) > margin (|ex| + |ey|).
+    Element-wise on the two coordinate columns (no small matrix products, which a threaded BLAS
+    starts slowly on a busy machine)."""
+    u, v = np.ascontiguousarray(uv[:, 0]), np.ascontiguousarray(uv[:, 1])
     edge = np.concatenate([poly[1:], poly[:1]]) - poly
-    margin = 1e-9 * (float(np.abs(poly).max()) + 1.0)
     inside = np.ones(len(uv), dtype=bool)
     for (ex, ey), (px, py) in zip(edge, poly):
-        # strictly left of every counter-clockwise edge: cross(edge, p - vertex) > margin
         inside &= ex * v - ey * u > ex * py - ey * px + margin * (abs(ex) + abs(ey))
-    return uv[~inside]
+    return inside
+
+
+def _hull_candidates(uv: np.ndarray) -> np.ndarray:
+    """The 2-D points (M, 2) that can be vertices of their convex hull (Akl-Toussaint): points
+    strictly inside the octagon of the extreme points along u, v, u + v and u - v are dropped, so
+    that Qhull sees a few thousand points instead of the table's tens of thousands (same hull)."""
+    if len(uv) < 64:
+        return uv
+    poly = _octagon(uv)
+    if poly is None:
+        return uv
+    return uv[~_strictly_inside(uv, poly, 1e-9 * (float(np.abs(poly).max()) + 1.0))]
 
 
 def above_table_mask(points: np.ndarray, table: Plane, planes: list[Plane], *, threshold: float,
@@ -116,13 +128,18 @@ def above_table_mask(points: np.ndarray, table: Plane, planes: list[Plane], *, t
         a /= np.linalg.norm(a)
         b = np.cross(n, a)
         basis = np.stack([a, b], axis=1)
+        table_uv = table_points @ basis
         try:
-            hull = ConvexHull(_hull_candidates(table_points @ basis))
+            hull = ConvexHull(_hull_candidates(table_uv))
         except QhullError:
             return keep
         idx = np.flatnonzero(keep)
         uv = points[idx] @ basis
+        # points 1 um inside the octagon of the table's extreme points are inside its hull (the
+        # octagon is): only the others are tested against every hull facet
+        poly = _octagon(table_uv) if len(table_uv) >= 3 else None
+        test = np.arange(idx.size) if poly is None else np.flatnonzero(~_strictly_inside(uv, poly, 1e-6))
         eq = hull.equations  # (F, 3): normal . uv + offset <= 0 inside
-        inside = np.all(uv @ eq[:, :2].T + eq[:, 2] <= 1e-9, axis=1)
-        keep[idx[~inside]] = False
+        inside = np.all(uv[test] @ eq[:, :2].T + eq[:, 2] <= 1e-9, axis=1)
+        keep[idx[test[~inside]]] = False
     return keep
