@@ -95,3 +95,25 @@ def test_regulator_tracks_window_and_respects_limit():
     s0 = reg.s
     reg.update(np.array([[4.5, 0.0, 0.0], [1.0, 0.0, 0.0]]), dt)
     assert reg.s < s0
+
+
+def test_back_off_reaches_the_force_target():
+    """The per-contact back-off lowers the force target too: with current-driven fingers the
+    target (the desired grip of the force loop), not the squeeze s, is what the motors get."""
+    cfg = RegulatorConfig(force_min=1.0, force_max=1.5, force_limit=1.7, safety=0.8, gain=0.02, max_rate=1.0)
+    reg = GripRegulator(cfg, mu=0.5)
+    w = np.array([0.5, 0.5])
+    # no contact above the ceiling 0.8 x 1.7 = 1.36 N: the target is the floor (no tangential load)
+    reg.update(np.array([[1.2, 0.0, 0.0], [1.0, 0.0, 0.0]]), 0.002, grip=w)
+    assert reg.target_ == pytest.approx(1.0)
+    # a tangential load of 0.5 N needs 0.5 / (0.5 (1 - 0.5)) = 2 N: the window top min(1.5, 1.36)
+    reg.update(np.array([[1.2, 0.5, 0.0], [1.0, 0.0, 0.0]]), 0.002, grip=w)
+    assert reg.target_ == pytest.approx(1.36)
+    # the thumb at 1.6 N > 1.36 N: error min(1.36 - 1.4, 4 (1.36 - 1.6)) = -0.96 -> target 1.4 - 0.96
+    s0 = reg.s
+    reg.update(np.array([[1.6, 0.0, 0.0], [1.2, 0.0, 0.0]]), 0.002, grip=w)
+    assert reg.target_ == pytest.approx(0.44)
+    assert reg.s == pytest.approx(s0 - 0.02 * 0.96 * 0.002)
+    # far above the ceiling the target bottoms out at 0 N, never negative
+    reg.update(np.array([[2.5, 0.0, 0.0], [1.2, 0.0, 0.0]]), 0.002, grip=w)
+    assert reg.target_ == 0.0

@@ -200,7 +200,11 @@ class GripRegulator:
 
     with ``f_top = min(force_max, safety * force_limit)``; ``s`` integrates the error between
     ``f*`` and the grip force (`grip_weights`: the force squeezing the object), and backs off
-    quickly when the strongest contact exceeds ``safety * force_limit``.
+    quickly when the strongest contact exceeds ``safety * force_limit``: the error becomes
+    ``min(f* - grip, 4 (safety force_limit - max_i F_n,i))`` and the target that `target_`
+    reports (the desired grip of the current-driven force loop, `ks_cli.control.current_law`)
+    becomes ``grip + error`` (>= 0), so that the back-off acts on the squeeze ``s`` of the
+    position-driven fingers and on the currents of the force-driven ones alike.
     """
 
     config: RegulatorConfig
@@ -255,6 +259,9 @@ class GripRegulator:
         ceiling = c.safety * c.force_limit
         if strongest > ceiling:            # about to damage the object: back off hard
             err = min(err, 4.0 * (ceiling - strongest))
+            # the back-off reaches the force target too: with current-driven fingers the target
+            # (not s) is what the force loop commands, so a back-off on s alone would never act
+            self.target_ = max(min(self.target_, level + err), 0.0)
         self.grip_ = level
         ds = min(max(c.gain * err, -c.max_rate), c.max_rate) * dt   # np.clip's number
         self.s = float(self.s + ds)

@@ -14,11 +14,22 @@ built when absent). The episodes use the default actuation (current-driven finge
 open-loop command is a fixed squeeze target of the joint-space position loop that the motor
 currents implement (docs/tasks.md, "Ablation"). It prints one markdown row per candidate
 (``k/n`` and the failures by kind) for the sweep table of docs/tasks.md.
+
+The tactile mode gets the same care: `sweep_regulation` runs the touch trials of every
+regulation band ``force_min:force_max`` (N of sensed grip, Eq. 11's window) and nominal break
+limit prior (``[object] force_limit``, which sets the per-contact back-off at ``safety x`` it)
+on the same calibration seeds, with the calibrated force-to-current network in the loop as in
+the trial report; the winner (`best_regulation`: highest success, ties to the lighter grip:
+the lower ``force_max``, then ``force_min``, then the lower limit prior) is what the config
+stores::
+
+    python -m ks_cli.tasks.calibration grape --band 0.3:0.6 0.5:1.0 0.8:1.5 --limit 1.7 3.0 --n 40 --workers 2
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from typing import Any
@@ -53,8 +64,93 @@ def sweep_open_loop_squeeze(cfg: TaskConfig, hand: HandConfig, ref: SynergyRefer
                      "grip_force_mean": next((q["mean"] for q in summ["quantities"]
                                               if q["quantity"] == "grip_force_mean"), None)})
         print(f"{cfg.task}: squeeze {s:g} m -> {summ['successes']}/{n} {summ['failures']}", file=sys.stderr, flush=True)
-    best = max(rows, key=lambda r: (r["success_rate"], -r["squeeze"]))
+    best = best_squeeze(rows)
     return {"task": cfg.task, "calibration_seeds": [lo, lo + n - 1], "n": n, "rows": rows, "best": best["squeeze"]}
+
+
+def best_squeeze(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """The open-loop winner: the highest success rate, ties to the smaller squeeze."""
+    return max(rows, key=lambda r: (r["success_rate"], -r["squeeze"]))
+
+
+def best_regulation(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """The tactile winner: the highest success rate, ties to the lighter grip (the lower
+    ``force_max``, then the lower ``force_min``, then the lower nominal ``force_limit``, which
+    backs off earlier)."""
+    return max(rows, key=lambda r: (r["success_rate"], -r["force_max"], -r["force_min"], -r["force_limit"]))
+
+
+def with_regulation(cfg: TaskConfig, force_min: float, force_max: float, force_limit: float) -> TaskConfig:
+    """``cfg`` with the regulation band ``[force_min, force_max]`` (N) and the nominal break
+    limit prior ``force_limit`` (N per contact) of one sweep candidate."""
+    if not 0.0 < force_min <= force_max:
+        raise ValueError(f"band {force_min}:{force_max}: need 0 < force_min <= force_max")
+    if force_limit <= 0.0:
+        raise ValueError(f"force_limit {force_limit}: must be > 0")
+    return dataclasses.replace(cfg, grasp=dataclasses.replace(cfg.grasp, force_min=float(force_min),
+                                                              force_max=float(force_max)),
+                               object=dataclasses.replace(cfg.object, force_limit=float(force_limit)))
+
+
+def _quantity(summ: dict[str, Any], key: str) -> dict[str, Any] | None:
+    return next((q for q in summ["quantities"] if q["quantity"] == key), None)
+
+
+def sweep_regulation(cfg: TaskConfig, hand: HandConfig, ref: SynergyReference, classifier: Any,
+                     bands: list[tuple[float, float]], limits: list[float], n: int, *, perception: bool = True,
+                     workers: int = 1, actuation: str = "current", motor_network: Any = None) -> dict[str, Any]:
+    """Success rate of each regulation band x nominal break limit over ``n`` randomised calibration
+    seeds, with touch (the true break limits are drawn from the catalogue, whatever the prior)."""
+    lo, hi = cfg.seeds.calibration
+    n = min(n, hi - lo + 1)
+    rows = []
+    for fmin, fmax in bands:
+        for lim in limits:
+            c = with_regulation(cfg, fmin, fmax, lim)
+            opt = EpisodeOptions(tactile=True, perception=perception, randomize=True, actuation=actuation,
+                                 motor_network=motor_network)
+            out = run_trials(c, hand, ref, classifier, n=n, seed=lo, options=opt, workers=workers)
+            summ = out["summary"]
+            gm, gp = _quantity(summ, "grip_force_mean"), _quantity(summ, "grip_force_peak")
+            po = _quantity(summ, "peak_object_force")
+            rows.append({"force_min": float(fmin), "force_max": float(fmax), "force_limit": float(lim),
+                         "success_rate": summ["success_rate"], "successes": summ["successes"],
+                         "failures": summ["failures"],
+                         "grip_force_mean_range": None if gm is None else [gm["min"], gm["max"]],
+                         "grip_force_peak_range": None if gp is None else [gp["min"], gp["max"]],
+                         "peak_object_force_range": None if po is None else [po["min"], po["max"]],
+                         "failed_seeds": {r.seed: r.failure for r in out["trials"] if not r.success}})
+            print(f"{cfg.task}: band {fmin:g}:{fmax:g} N, limit {lim:g} N -> {summ['successes']}/{n} "
+                  f"{summ['failures']}", file=sys.stderr, flush=True)
+    best = best_regulation(rows)
+    return {"task": cfg.task, "calibration_seeds": [lo, lo + n - 1], "n": n, "rows": rows,
+            "best": {"force_min": best["force_min"], "force_max": best["force_max"], "force_limit": best["force_limit"]}}
+
+
+def regulation_table_rows(res: dict[str, Any]) -> list[str]:
+    """Markdown rows: band, limit prior, ``k/n`` (failures by kind), grip means and peaks (N)."""
+    def rng(r: dict[str, Any], key: str) -> str:
+        v = r[key]
+        return "-" if v is None else f"{v[0]:.2f}-{v[1]:.2f}"
+    out = []
+    for r in res["rows"]:
+        fails = ", ".join(f"{v} {k}" for k, v in sorted(r["failures"].items()))
+        win = all(r[k] == res["best"][k] for k in ("force_min", "force_max", "force_limit"))
+        out.append(f"| {res['task']} | {r['force_min']:g}-{r['force_max']:g} | {r['force_limit']:g} | "
+                   f"{r['successes']}/{res['n']}" + (f" ({fails})" if fails else "") +
+                   f" | {rng(r, 'grip_force_mean_range')} | {rng(r, 'grip_force_peak_range')} | "
+                   f"{rng(r, 'peak_object_force_range')} | {'stored' if win else ''} |")
+    return out
+
+
+def _band(text: str) -> tuple[float, float]:
+    try:
+        lo, hi = (float(x) for x in text.split(":"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"band {text!r}: expected FMIN:FMAX in N, e.g. 0.5:1.0") from None
+    if not 0.0 < lo <= hi:
+        raise argparse.ArgumentTypeError(f"band {text!r}: need 0 < FMIN <= FMAX")
+    return lo, hi
 
 
 def sweep_table_row(res: dict[str, Any]) -> str:
@@ -73,31 +169,47 @@ def main(argv: list[str] | None = None) -> int:
     from ks_cli.io.synergy_model import load_synergy_model
     from ks_cli.sim.task_config import load_task_config
 
-    ap = argparse.ArgumentParser(description="sweep the open-loop squeeze on the calibration seeds")
+    ap = argparse.ArgumentParser(description="sweep the open-loop squeeze (default) or, with --band, the tactile "
+                                             "regulation band and break-limit prior on the calibration seeds")
     ap.add_argument("task")
     ap.add_argument("--model", default=None, help="model.h5 (default: the --train artifacts in --train-dir)")
     ap.add_argument("--classifier", default=None)
+    ap.add_argument("--motor-model", default=None, help="motor.h5 for --band (default: the --train artifacts)")
     ap.add_argument("--train-dir", default="build/train")
     ap.add_argument("--squeeze", type=float, nargs="+", default=[0.004, 0.008, 0.012, 0.016])
+    ap.add_argument("--band", type=_band, nargs="+", default=None,
+                    help="touch: regulation bands FMIN:FMAX (N of sensed grip) to sweep instead of the squeeze")
+    ap.add_argument("--limit", type=float, nargs="+", default=None,
+                    help="with --band: nominal break-limit priors (N per contact; default: the config's)")
     ap.add_argument("--n", type=int, default=20)
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--actuation", default="current", choices=["current", "position"])
     a = ap.parse_args(argv)
     cfg = load_task_config(a.task)
     hand = load_hand()
-    model, classifier = a.model, a.classifier
-    if model is None:
+    model, classifier, motor = a.model, a.classifier, a.motor_model
+    if model is None or (a.band and motor is None):
         from pathlib import Path
 
         from ks_cli.commands._train import train_from_sample
 
-        built = train_from_sample(Path(a.train_dir), hand, TRAIN_SEED, motor=False)
-        model, classifier = built["model"], classifier or built["classifier"]
+        built = train_from_sample(Path(a.train_dir), hand, TRAIN_SEED, motor=bool(a.band))
+        model, classifier = model or built["model"], classifier or built["classifier"]
+        motor = motor or built.get("motor")
     ref = reference_from_model(load_synergy_model(model), cfg.object.kind)
     clf = load_classifier(classifier) if classifier else None
-    res = sweep_open_loop_squeeze(cfg, hand, ref, clf, a.squeeze, a.n, perception=clf is not None,
-                                  workers=a.workers, actuation=a.actuation)
-    print(sweep_table_row(res), file=sys.stderr)
+    if a.band:
+        from ks_cli.io.motor_model import load_motor_model
+
+        net = load_motor_model(motor, hand)[0] if motor else None
+        limits = a.limit or [cfg.object.force_limit]
+        res = sweep_regulation(cfg, hand, ref, clf, a.band, limits, a.n, perception=clf is not None,
+                               workers=a.workers, actuation=a.actuation, motor_network=net)
+        print("\n".join(regulation_table_rows(res)), file=sys.stderr)
+    else:
+        res = sweep_open_loop_squeeze(cfg, hand, ref, clf, a.squeeze, a.n, perception=clf is not None,
+                                      workers=a.workers, actuation=a.actuation)
+        print(sweep_table_row(res), file=sys.stderr)
     print(json.dumps(res, indent=1))
     return 0
 
