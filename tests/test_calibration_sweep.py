@@ -50,3 +50,12 @@ def test_band_argument_and_table_row():
     res = {"task": "grape", "n": 40, "rows": [_row(0.5, 1.0, 1.7, 39)],
            "best": {"force_min": 0.5, "force_max": 1.0, "force_limit": 1.7}}
     assert regulation_table_rows(res) == ["| grape | 0.5-1 | 1.7 | 39/40 (1 dropped) | 0.50-0.90 | - | 0.60-1.20 | stored |"]
+
+
+def test_squeeze_table_row():
+    from ks_cli.tasks.calibration import sweep_table_row
+
+    res = {"task": "grape", "n": 40, "best": 0.002,
+           "rows": [{"squeeze": 0.002, "successes": 40, "failures": {}, "grip_force_mean_range": [0.5, 1.25]},
+                    {"squeeze": 0.006, "successes": 37, "failures": {"broken": 3}}]}
+    assert sweep_table_row(res) == "| grape | 2 mm: 40/40, grip 0.50-1.25 N | 6 mm: 37/40 (3 broken) | 2 mm |"

@@ -42,8 +42,8 @@ from ks_cli.tasks.rollout import EpisodeOptions, run_trials
 #: Seed of the ``--train`` artifacts (model fit, classifier, motor calibration) of the trial report
 #: (`ks_cli.tasks.report`) and of the ketchup sweep. The report was run with seed-5 artifacts (a
 #: stale ``build/train`` that was reused without a seed check, since fixed in
-#: `ks_cli.commands._train.train_from_sample`); 5 is therefore what reproduces it. The egg and grape
-#: sweeps were run with seed-7 artifacts (docs/tasks.md).
+#: `ks_cli.commands._train.train_from_sample`); 5 is therefore what reproduces it. The egg's squeeze
+#: sweep was run with seed-7 artifacts, the grape's squeeze and band sweeps with seed 5 (docs/tasks.md).
 TRAIN_SEED = 5
 
 
@@ -62,7 +62,8 @@ def sweep_open_loop_squeeze(cfg: TaskConfig, hand: HandConfig, ref: SynergyRefer
         rows.append({"squeeze": float(s), "success_rate": summ["success_rate"], "successes": summ["successes"],
                      "failures": summ["failures"],
                      "grip_force_mean": next((q["mean"] for q in summ["quantities"]
-                                              if q["quantity"] == "grip_force_mean"), None)})
+                                              if q["quantity"] == "grip_force_mean"), None),
+                     **_ranges(summ), "failed_seeds": {r.seed: r.failure for r in out["trials"] if not r.success}})
         print(f"{cfg.task}: squeeze {s:g} m -> {summ['successes']}/{n} {summ['failures']}", file=sys.stderr, flush=True)
     best = best_squeeze(rows)
     return {"task": cfg.task, "calibration_seeds": [lo, lo + n - 1], "n": n, "rows": rows, "best": best["squeeze"]}
@@ -92,8 +93,11 @@ def with_regulation(cfg: TaskConfig, force_min: float, force_max: float, force_l
                                object=dataclasses.replace(cfg.object, force_limit=float(force_limit)))
 
 
-def _quantity(summ: dict[str, Any], key: str) -> dict[str, Any] | None:
-    return next((q for q in summ["quantities"] if q["quantity"] == key), None)
+def _ranges(summ: dict[str, Any]) -> dict[str, list[float] | None]:
+    """Over-trial ranges ``[min, max]`` (N) of the per-trial mean and peak grip and the peak object force."""
+    q = {x["quantity"]: x for x in summ["quantities"]}
+    return {f"{k}_range": [q[k]["min"], q[k]["max"]] if k in q else None
+            for k in ("grip_force_mean", "grip_force_peak", "peak_object_force")}
 
 
 def sweep_regulation(cfg: TaskConfig, hand: HandConfig, ref: SynergyReference, classifier: Any,
@@ -111,14 +115,9 @@ def sweep_regulation(cfg: TaskConfig, hand: HandConfig, ref: SynergyReference, c
                                  motor_network=motor_network)
             out = run_trials(c, hand, ref, classifier, n=n, seed=lo, options=opt, workers=workers)
             summ = out["summary"]
-            gm, gp = _quantity(summ, "grip_force_mean"), _quantity(summ, "grip_force_peak")
-            po = _quantity(summ, "peak_object_force")
             rows.append({"force_min": float(fmin), "force_max": float(fmax), "force_limit": float(lim),
                          "success_rate": summ["success_rate"], "successes": summ["successes"],
-                         "failures": summ["failures"],
-                         "grip_force_mean_range": None if gm is None else [gm["min"], gm["max"]],
-                         "grip_force_peak_range": None if gp is None else [gp["min"], gp["max"]],
-                         "peak_object_force_range": None if po is None else [po["min"], po["max"]],
+                         "failures": summ["failures"], **_ranges(summ),
                          "failed_seeds": {r.seed: r.failure for r in out["trials"] if not r.success}})
             print(f"{cfg.task}: band {fmin:g}:{fmax:g} N, limit {lim:g} N -> {summ['successes']}/{n} "
                   f"{summ['failures']}", file=sys.stderr, flush=True)
@@ -158,7 +157,9 @@ def sweep_table_row(res: dict[str, Any]) -> str:
     cells = []
     for r in res["rows"]:
         fails = ", ".join(f"{v} {k}" for k, v in sorted(r["failures"].items()))
-        cells.append(f"{r['squeeze'] * 1000:g} mm: {r['successes']}/{res['n']}" + (f" ({fails})" if fails else ""))
+        grip = r.get("grip_force_mean_range")
+        cells.append(f"{r['squeeze'] * 1000:g} mm: {r['successes']}/{res['n']}" + (f" ({fails})" if fails else "")
+                     + ("" if grip is None else f", grip {grip[0]:.2f}-{grip[1]:.2f} N"))
     return f"| {res['task']} | " + " | ".join(cells) + f" | {res['best'] * 1000:g} mm |"
 
 
