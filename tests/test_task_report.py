@@ -8,7 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from ks_cli.tasks.report import DOCS_END, DOCS_START, MODES, records_match, render_table, run_block
+from ks_cli.resources import task_config_path
+from ks_cli.sim.task_config import load_task_config
+from ks_cli.tasks.report import DOCS_END, DOCS_START, MODES, config_fingerprint, records_match, render_table, run_block
 
 REPO = Path(__file__).resolve().parents[1]
 REPORT = REPO / "tests" / "regression" / "task_trials.json"
@@ -49,6 +51,19 @@ def test_records_match_tolerances():
     assert records_match(dict(a, peak_grip_force=3.1), a)
     assert not records_match(dict(a, peak_grip_force=3.5), a)
     assert not records_match(dict(a, success=False, failure="dropped"), a)
+
+
+def test_config_fingerprint_follows_constants_not_comments(tmp_path):
+    text = task_config_path("grape").read_text(encoding="utf-8")
+    line = f"force_max = {load_task_config('grape').grasp.force_max:g}"   # the shipped value
+    assert line in text
+    same = tmp_path / "same.toml"
+    same.write_text("# a comment only\n" + text, encoding="utf-8")
+    other = tmp_path / "other.toml"
+    other.write_text(text.replace(line, "force_max = 1.2"), encoding="utf-8")
+    ref = config_fingerprint("grape")
+    assert len(ref) == 64 and config_fingerprint("grape", same) == ref
+    assert config_fingerprint("grape", other) != ref
 
 
 #: The grape's touch block predates the regulation sweep (band 0.3-0.6 N, prior 1.7 N, and the
