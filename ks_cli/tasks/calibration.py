@@ -23,7 +23,7 @@ the trial report; the winner (`best_regulation`: highest success, ties to the li
 the lower ``force_max``, then ``force_min``, then the lower limit prior) is what the config
 stores::
 
-    python -m ks_cli.tasks.calibration grape --band 0.3:0.6 0.5:1.0 0.8:1.5 --limit 1.7 3.0 --n 40 --workers 2
+    python -m ks_cli.tasks.calibration grape --band 0.3:0.6 0.4:0.8 0.5:1.0 0.8:1.5 --limit 1.7 3.0 --n 40 --workers 2
 """
 
 from __future__ import annotations
