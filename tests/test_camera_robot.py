@@ -47,3 +47,25 @@ def test_the_camera_sees_the_hand_and_the_hand_occludes_the_box(world):
     pts, gid = _camera(model, SEE_ALL).capture(data)
     z = pts[np.isin(gid, H.hand_geoms), 2]
     assert z.size == on_hand.sum() and z.min() > 0.35 and z.max() < 0.60
+
+
+@pytest.mark.parametrize("threads", [2, 3])
+def test_ray_casting_in_threads_gives_the_same_image(world, threads):
+    """The rows cast in parallel blocks (each on its own copy of the data) give the one-thread
+    image bit for bit: depth, geom ids and the hit normals, noise drawn from the same seed."""
+    model, data, H = world
+    pose = look_at((0.05, -0.02, 0.70), (0.0, 0.01, 0.0), up=(0, 1, 0))
+    one = DepthCamera(model, Intrinsics().scaled(0.25), pose, DepthNoise(), seed=3, threads=1)
+    many = DepthCamera(model, Intrinsics().scaled(0.25), pose, DepthNoise(), seed=3, threads=threads)
+    for _ in range(2):   # twice: the copies are reused, and the noise streams stay in step
+        d1, g1 = one.render(data)
+        dk, gk = many.render(data)
+        assert np.array_equal(d1, dk) and np.array_equal(g1, gk)
+        assert np.array_equal(one._normal, many._normal)
+        assert (d1 > 0).sum() > 1000
+    assert len(many._copies) == threads - 1
+
+
+def test_camera_threads_must_be_positive(world):
+    with pytest.raises(ValueError, match="threads"):
+        DepthCamera(world[0], threads=0)

@@ -10,6 +10,8 @@ in a task world the arm and hand occlude the scene and appear in the cloud, as o
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 
 from ks_cli.world.camera import DepthNoise, Intrinsics, depth_to_points, look_at, pixel_rays  # noqa: F401  (re-exported)
@@ -33,11 +35,18 @@ class DepthCamera:
     geomgroup : which of MuJoCo's 6 geom groups the rays see. Default `SEE_ALL`: the table, the
         objects and the robot (arm group 3, hand group 4), so the robot occludes the scene and its
         own points appear in the cloud; `SCENE_ONLY` leaves the robot out.
+    threads : how many threads cast the rays (default 2). The image's rows are split into that
+        many contiguous blocks, each cast by its own ``mj_multiRay`` call; the bindings release
+        the GIL in it, so the blocks run in parallel. Every ray is independent of the others, so
+        the image is the same for any thread count (tested): wall time only, the CPU time is the
+        same.
     """
 
     def __init__(self, model, intrinsics: Intrinsics = Intrinsics(), pose_world: np.ndarray | None = None,
                  noise: DepthNoise = DepthNoise(), seed: int = 0,
-                 geomgroup: tuple[int, ...] = SEE_ALL) -> None:
+                 geomgroup: tuple[int, ...] = SEE_ALL, *, threads: int = 2) -> None:
+        if int(threads) < 1:
+            raise ValueError(f"DepthCamera threads must be >= 1, got {threads}")
         self.model = model
         self.intrinsics = intrinsics
         self.pose_world = np.eye(4) if pose_world is None else np.asarray(pose_world, dtype=float)
@@ -53,6 +62,8 @@ class DepthCamera:
         self._geomid = np.zeros(n, dtype=np.int32)
         self._dist = np.zeros(n, dtype=np.float64)
         self._normal = np.zeros(3 * n, dtype=np.float64)
+        self.threads = int(threads)
+        self._copies: list = []   # MjData copies, one per extra thread (`_cast`)
 
     def set_pose(self, pose_world: np.ndarray) -> None:
         self.pose_world = np.asarray(pose_world, dtype=float)
@@ -62,20 +73,48 @@ class DepthCamera:
 
         ``data`` must be forward-computed (``mujoco.mj_forward``) for its geom poses.
         """
-        import mujoco
-
         intr = self.intrinsics
         H, W = intr.height, intr.width
         R, t = self.pose_world[:3, :3], self.pose_world[:3, 3]
         vec = np.ascontiguousarray((self._unit_cam @ R.T).ravel())
         cutoff = self.noise.max_range / float(self._cos_axis.min())
-        mujoco.mj_multiRay(self.model, data, np.ascontiguousarray(t, dtype=float), vec, self.geomgroup, 1, -1,
-                           self._geomid, self._dist, self._normal, H * W, cutoff)
+        self._cast(data, np.ascontiguousarray(t, dtype=float), vec, cutoff)
         hit = (self._geomid >= 0) & (self._dist >= 0)
         z = np.where(hit, self._dist * self._cos_axis, 0.0)
         gid = np.where(hit, self._geomid, -1).astype(np.int64)
         z, gid = self._corrupt(z, gid, vec.reshape(-1, 3))
         return z.reshape(H, W), gid.reshape(H, W)
+
+    def _cast(self, data, origin: np.ndarray, vec: np.ndarray, cutoff: float) -> None:
+        """``mj_multiRay`` of every pixel's ray from ``origin`` into the geom id, distance and
+        normal buffers; with ``threads > 1`` the rows in contiguous blocks, in parallel (the
+        bindings release the GIL; each call writes its own slice of the buffers). ``mj_multiRay``
+        takes its scratch memory from the data's stack, so every block but the first casts on its
+        own exact copy of ``data`` (``mj_copyData``, ~0.2 ms): no two threads share an ``mjData``."""
+        import mujoco
+
+        n = self._dist.size
+        gid, dist, nrm = self._geomid, self._dist, self._normal
+
+        def cast(d, a: int, b: int) -> None:
+            mujoco.mj_multiRay(self.model, d, origin, vec[3 * a:3 * b], self.geomgroup, 1, -1, gid[a:b],
+                               dist[a:b], nrm[3 * a:3 * b], b - a, cutoff)
+
+        k = min(self.threads, self.intrinsics.height)
+        if k == 1:
+            cast(data, 0, n)
+            return
+        while len(self._copies) < k - 1:
+            self._copies.append(mujoco.MjData(self.model))
+        datas = [data]
+        for c in self._copies[:k - 1]:
+            mujoco.mj_copyData(c, self.model, data)
+            datas.append(c)
+        W = self.intrinsics.width
+        cuts = [(self.intrinsics.height * j // k) * W for j in range(k + 1)]
+        with ThreadPoolExecutor(max_workers=k) as pool:
+            for f in [pool.submit(cast, d, a, b) for d, a, b in zip(datas, cuts[:-1], cuts[1:])]:
+                f.result()
 
     def _corrupt(self, z: np.ndarray, gid: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         nz = self.noise
