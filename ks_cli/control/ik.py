@@ -21,6 +21,8 @@ import math
 
 import numpy as np
 
+from ks_cli.control.kernels import solve
+
 _EYE = {m: np.eye(m) for m in range(1, 7)}
 
 
@@ -113,7 +115,7 @@ def dls_step(
     eye_m = _EYE[m] if m in _EYE else np.eye(m)
     # fast path (every joint free), the same arithmetic as the loop below
     dq0 = np.zeros(n) if q_rest_a is None else null_gain * (q_rest_a - q)
-    dq = dq0 + J.T @ np.linalg.solve(J @ J.T + damping ** 2 * eye_m, err - J @ dq0)
+    dq = dq0 + J.T @ solve(J @ J.T + damping ** 2 * eye_m, err - J @ dq0)
     if max_step is not None and n:
         peak = float(np.abs(dq).max())
         if peak > max_step:
@@ -128,7 +130,7 @@ def dls_step(
         # folded into one solve: dq = dq0 + J+ (e - J dq0)
         Ja = J[:, active]
         dq0 = np.zeros(Ja.shape[1]) if q_rest_a is None else null_gain * (q_rest_a[active] - q[active])
-        dqa = dq0 + Ja.T @ np.linalg.solve(Ja @ Ja.T + damping ** 2 * np.eye(m), err - Ja @ dq0)
+        dqa = dq0 + Ja.T @ solve(Ja @ Ja.T + damping ** 2 * np.eye(m), err - Ja @ dq0)
         dq = np.zeros(n)
         dq[active] = dqa
         if max_step is not None:

@@ -30,6 +30,7 @@ from ks_cli.control.arm_kinematics import (  # noqa: F401  (the arm's names, re-
     panda_jacobian,
 )
 from ks_cli.control.hand_geometry import FINGERS, HandGeometry, Link, hand_geometry  # noqa: F401  (re-exported)
+from ks_cli.control.kernels import einsum
 
 
 def _check_theta(hand: HandConfig, theta: np.ndarray) -> np.ndarray:
@@ -153,7 +154,7 @@ def _tip_jacobian(geom: HandGeometry, R: np.ndarray, p: np.ndarray, tips: np.nda
     """The pad-point Jacobian (5, 3, J) from the link frames: every link's column ``w x (p - o)``
     at once (stacked products, element-wise cross), summed into its actuator in link order."""
     c = geom.link_consts
-    w = np.einsum("lij,lj->li", R, c.axis)
+    w = einsum("lij,lj->li", R, c.axis)
     d = tips[c.finger] - p
     cols = np.empty_like(w)   # np.cross(w, d), its arithmetic written out (np.cross's overhead dominates)
     cols[:, 0] = w[:, 1] * d[:, 2] - w[:, 2] * d[:, 1]

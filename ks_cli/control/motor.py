@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from ks_cli.config import HandConfig
+from ks_cli.control.kernels import einsum
 from ks_cli.control.kinematics import fingertip_frames, fingertip_jacobian, hand_geometry
 from ks_cli.errors import KsError
 
@@ -166,7 +167,7 @@ def readings_to_palm(hand: HandConfig, theta: np.ndarray, readings: np.ndarray, 
     (5, 4, 4) at ``theta`` when the caller has them (`fingertip_frames`)."""
     R = (fingertip_frames(hand, theta) if frames is None else frames)[:, :3, :3]
     local = np.asarray(readings, dtype=float)[:, [1, 2, 0]]
-    return np.einsum("fij,fj->fi", R, local)
+    return einsum("fij,fj->fi", R, local)
 
 
 def currents_from_forces(hand: HandConfig, theta: np.ndarray, forces_palm: np.ndarray,
@@ -175,7 +176,7 @@ def currents_from_forces(hand: HandConfig, theta: np.ndarray, forces_palm: np.nd
     ``jacobian``: `fingertip_jacobian` at ``theta`` when the caller has it."""
     params = params or motor_params(hand)
     J = fingertip_jacobian(hand, theta) if jacobian is None else jacobian
-    tau = np.einsum("fij,fi->j", J, np.asarray(forces_palm, dtype=float))
+    tau = einsum("fij,fi->j", J, np.asarray(forces_palm, dtype=float))
     return torques_to_currents(tau, params)
 
 

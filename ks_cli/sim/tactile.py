@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from ks_cli.config import HandConfig
+from ks_cli.control.kernels import einsum
 from ks_cli.errors import KsError
 from ks_cli.sim.contacts import ContactState, contact_forces, contacts_touching
 
@@ -89,7 +90,7 @@ def pad_contact_forces(model: Any, data: Any, pad_geoms: np.ndarray, contacts: C
 def world_to_pad(data: Any, pad_geoms: np.ndarray, force_world: np.ndarray) -> np.ndarray:
     """Express world forces (P, 3) in the pad frames as ``[normal, t1, t2]`` readings (P, 3)."""
     R = data.geom_xmat[np.asarray(pad_geoms, dtype=int)].reshape(-1, 3, 3)
-    local = np.einsum("pji,pj->pi", R, force_world)  # R^T f
+    local = einsum("pji,pj->pi", R, force_world)  # R^T f
     return local[:, [2, 0, 1]]
 
 
@@ -97,7 +98,7 @@ def pad_to_world(data: Any, pad_geoms: np.ndarray, readings: np.ndarray) -> np.n
     """Inverse of `world_to_pad`: readings ``[normal, t1, t2]`` (P, 3) to world forces (P, 3)."""
     R = data.geom_xmat[np.asarray(pad_geoms, dtype=int)].reshape(-1, 3, 3)
     local = np.asarray(readings, dtype=float)[:, [1, 2, 0]]
-    return np.einsum("pij,pj->pi", R, local)
+    return einsum("pij,pj->pi", R, local)
 
 
 class TactileArray:

@@ -21,6 +21,7 @@ import numpy as np
 from ks_cli.config import HandConfig
 from ks_cli.control.grasp import grip_weights
 from ks_cli.control.ik import dls_step, rotation_error, vec_norm
+from ks_cli.control.kernels import einsum
 from ks_cli.control.mapping import FINGER_ORDER, posture
 from ks_cli.control.synergy import (
     ObjectPrior,
@@ -99,7 +100,7 @@ class Agent(GraspPlanning, EpisodeRecording):
     def sensed_contacts(self) -> np.ndarray:
         obs, gi = self.obs, self.grasp_idx
         local = obs.tactile[gi][:, [1, 2, 0]]
-        fw = np.einsum("pij,pj->pi", obs.pad_rot[gi], local)
+        fw = einsum("pij,pj->pi", obs.pad_rot[gi], local)
         return contact_frame_forces(fw, obs.pad_pos[gi], self.object_centre_estimate())
 
     # ------------------------------------------------------------------ phases
