@@ -81,15 +81,21 @@ class ContactState:
 
 
 def active_contacts(model: Any, data: Any) -> ContactState:
-    """Every contact of the state with constraint rows and its force (one pass, see the module doc)."""
-    ncon = int(data.ncon)
-    if not ncon:
+    """Every contact of the state with constraint rows and its force (one pass, see the module doc).
+
+    The numbers of `contact_forces` of those contacts, computed inline: one read of the contacts'
+    ``efc_address`` serves the selection and the force rows."""
+    if not data.ncon:
         return ContactState([], [], np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3)), {})
-    con = data.contact
-    sel = np.flatnonzero(con.efc_address[:ncon] >= 0)
+    con = data.contact   # the state's ncon contacts
+    addr = con.efc_address
+    sel = np.flatnonzero(addr >= 0)
     idx = sel.tolist()
-    _, force, normal = contact_forces(model, data, sel, con)
-    return ContactState(idx, [tuple(p) for p in con.geom[sel].tolist()], force, normal, con.pos[sel],
+    if sel.size and int(model.opt.cone) == _ELLIPTIC:
+        force, normal = _elliptic_forces(data, con, sel, addr[sel])
+    else:
+        _, force, normal = contact_forces(model, data, sel, con)
+    return ContactState(idx, list(map(tuple, con.geom[sel].tolist())), force, normal, con.pos[sel],
                         {i: j for j, i in enumerate(idx)})
 
 
@@ -119,24 +125,35 @@ def contact_forces(model: Any, data: Any, index: np.ndarray | list[int] | None =
     if not idx.size:
         return np.zeros(0, dtype=int), np.zeros((0, 3)), np.zeros(0)
     if int(model.opt.cone) == _ELLIPTIC:
-        # the first min(dim, 3) rows of each contact's efc_force (normal, tangential 1, 2), gathered
-        # at once: copies, so the numbers of a per-contact slice
-        take = con.efc_address[idx][:, None] + _COLS
-        dim = con.dim[idx]
-        if dim.min() >= 3:   # every contact has friction rows (the worlds' condim 3 / 4 / 6)
-            f3 = data.efc_force[take]
-        else:
-            inside = _COLS < dim[:, None]
-            f3 = np.where(inside, data.efc_force[np.where(inside, take, 0)], 0.0)
+        force, normal = _elliptic_forces(data, con, idx, con.efc_address[idx])
+        return idx.copy(), force, normal
+    f3 = np.zeros((idx.size, 3))
+    f6 = np.zeros(6)
+    for j, i in enumerate(idx.tolist()):
+        mujoco.mj_contactForce(model, data, i, f6)
+        f3[j] = f6[:3]
+    return idx.copy(), _to_world(con, idx, f3), f3[:, 0].copy()
+
+
+def _elliptic_forces(data: Any, con: Any, idx: np.ndarray, addr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World force on geom2 (n, 3) and the normal component (n,) of the contacts ``idx`` (their
+    ``efc_address`` ``addr``) with elliptic cones: the first min(dim, 3) rows of each contact's
+    ``efc_force`` (normal, tangential 1, 2), gathered at once (copies, so the numbers of a
+    per-contact slice)."""
+    take = addr[:, None] + _COLS
+    dim = con.dim[idx]
+    if dim.min() >= 3:   # every contact has friction rows (the worlds' condim 3 / 4 / 6)
+        f3 = data.efc_force[take]
     else:
-        f3 = np.zeros((idx.size, 3))
-        f6 = np.zeros(6)
-        for j, i in enumerate(idx.tolist()):
-            mujoco.mj_contactForce(model, data, i, f6)
-            f3[j] = f6[:3]
+        inside = _COLS < dim[:, None]
+        f3 = np.where(inside, data.efc_force[np.where(inside, take, 0)], 0.0)
+    return _to_world(con, idx, f3), f3[:, 0].copy()
+
+
+def _to_world(con: Any, idx: np.ndarray, f3: np.ndarray) -> np.ndarray:
+    """``frame^T f`` of each contact, one stacked ``matmul`` (the single product's rounding)."""
     frames = con.frame[idx].reshape(-1, 3, 3)
-    force = np.matmul(frames.transpose(0, 2, 1), f3[:, :, None])[:, :, 0]
-    return idx.copy(), force, f3[:, 0].copy()
+    return np.matmul(frames.transpose(0, 2, 1), f3[:, :, None])[:, :, 0]
 
 
 def surface_normals(model: Any, data: Any, geom: int, points: np.ndarray, centre: np.ndarray) -> np.ndarray:

@@ -163,8 +163,9 @@ class Monitors:
         import mujoco
 
         d = self.env.data
-        bad = sum(int(d.warning[w].number) for w in (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
-                                                      mujoco.mjtWarning.mjWARN_BADQACC))
+        n = d.warning.number   # the warnings' counters, one array (not three struct reads)
+        bad = (int(n[mujoco.mjtWarning.mjWARN_BADQPOS]) + int(n[mujoco.mjtWarning.mjWARN_BADQVEL])
+               + int(n[mujoco.mjtWarning.mjWARN_BADQACC]))
         qvel = d.qvel
         if bad or not (np.isfinite(d.qpos).all() and np.isfinite(qvel).all()) or np.abs(qvel).max() > 1e4:
             raise EpisodeFailure("unstable", f"unstable simulation (non-finite or diverging state at t = {d.time:.3f} s)")
@@ -266,6 +267,7 @@ class SimEnv:
         self.physics_time = 0.0
         self.monitors = Monitors(self)
         self._last_reading = np.zeros((5, 3))
+        self._pad_slots = {int(g): k for k, g in enumerate(np.asarray(self.h.pad_geoms).tolist())}   # geom -> pad
 
     # ------------------------------------------------------------------ episode
     def reset(self, arm_q: np.ndarray, hand_theta: np.ndarray, settle_time: float = 0.0) -> Observation:
@@ -305,7 +307,7 @@ class SimEnv:
         if self.steps % 5 == 0:
             self.monitors.check_state()
         contacts = active_contacts(m, d)   # one pass over the contacts for the sensors and the monitors
-        pad_forces = pad_contact_forces(m, d, self.h.pad_geoms, contacts)
+        pad_forces = pad_contact_forces(m, d, self.h.pad_geoms, contacts, slots=self._pad_slots)
         if self.steps % 2 == 0:
             self.monitors.check_contacts(phase, pad_forces, contacts)
         if d.time > self.params.max_duration:

@@ -33,8 +33,8 @@ from ks_cli.errors import KsError
 from ks_cli.sim.contacts import ContactState, contact_forces, contacts_touching
 
 
-def pad_contact_forces(model: Any, data: Any, pad_geoms: np.ndarray, contacts: ContactState | None = None
-                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def pad_contact_forces(model: Any, data: Any, pad_geoms: np.ndarray, contacts: ContactState | None = None, *,
+                       slots: dict[int, int] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Contact force each pad exerts, summed over its contacts (no sensor model).
 
     Parameters
@@ -43,6 +43,7 @@ def pad_contact_forces(model: Any, data: Any, pad_geoms: np.ndarray, contacts: C
     pad_geoms : int array, shape (P,)
         Geom ids of the pads.
     contacts : the state's `ks_cli.sim.contacts.active_contacts` when the caller has them.
+    slots : ``{geom id: position in pad_geoms}`` when the caller keeps it (built here otherwise).
 
     Returns
     -------
@@ -54,7 +55,8 @@ def pad_contact_forces(model: Any, data: Any, pad_geoms: np.ndarray, contacts: C
     """
     pad_geoms = np.asarray(pad_geoms, dtype=int)
     P = pad_geoms.size
-    slots = {int(g): k for k, g in enumerate(pad_geoms.tolist())}
+    if slots is None:
+        slots = {int(g): k for k, g in enumerate(pad_geoms.tolist())}
     hits = contacts_touching(data, slots) if contacts is None else contacts.touching(slots)
     point = data.geom_xpos[pad_geoms]   # a copy (fancy index)
     if not hits:
