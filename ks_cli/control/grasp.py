@@ -134,8 +134,11 @@ def friction_margin(forces: np.ndarray, mu: float | np.ndarray, min_normal: floa
         ``1 - sqrt(F_t1^2 + F_t2^2) / (mu F_n)``: inside the cone iff ``margin >= 0``.
     """
     f = _rows(forces)
-    fn = f[:, 0]
-    ft = np.hypot(f[:, 1], f[:, 2])
+    return _margin(f[:, 0], np.hypot(f[:, 1], f[:, 2]), mu, min_normal)
+
+
+def _margin(fn: np.ndarray, ft: np.ndarray, mu: float | np.ndarray, min_normal: float = 1e-3) -> np.ndarray:
+    """`friction_margin` from the normal forces ``fn`` and tangential magnitudes ``ft`` (n,)."""
     out = np.full(fn.shape, np.nan)
     touching = fn > min_normal
     mu_t = float(mu) if np.ndim(mu) == 0 else np.broadcast_to(np.asarray(mu, dtype=float), fn.shape)[touching]
@@ -232,7 +235,7 @@ class GripRegulator:
         ft = np.hypot(f[:, 1], f[:, 2])
         need = float(np.max(required_normal_force(ft, self.mu, c.margin_target))) if len(f) else 0.0
         target = max(c.force_min, f_wrench, need)
-        margins = friction_margin(f, self.mu)
+        margins = _margin(f[:, 0], ft, self.mu)   # friction_margin(f, mu), its hypot computed once
         if (margins < 0.0).any():   # NaN (no contact) compares False
             target *= c.slip_boost
         top = min(c.force_max, c.safety * c.force_limit)

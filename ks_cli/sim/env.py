@@ -312,16 +312,21 @@ class SimEnv:
             self.monitors.check_contacts(phase, pad_forces, contacts)
         if d.time > self.params.max_duration:
             raise EpisodeFailure("timeout", f"episode exceeded max_duration {self.params.max_duration:g} s")
-        self._last_reading = self.tactile.update(m, d, pad_forces[0])
-        return self.observe()
+        pad_rot = d.geom_xmat[self.h.pad_geoms].reshape(-1, 3, 3)   # the sensors' frames and the observation's
+        self._last_reading = self.tactile.update(m, d, pad_forces[0], pad_rot)
+        return self.observe(pad_rot)
 
-    def observe(self) -> Observation:
+    def observe(self, pad_rot: np.ndarray | None = None) -> Observation:
+        """What the robot senses now; ``pad_rot`` the pads' rotations at this state (a copy) when
+        the caller has them."""
         d, h = self.data, self.h
         mech = self.scene.mechanism
+        if pad_rot is None:
+            pad_rot = d.geom_xmat[h.pad_geoms].reshape(-1, 3, 3)
         return Observation(   # (an integer-array index returns a copy already)
             t=float(d.time), arm_q=d.qpos[h.arm_qpos], hand_q=d.qpos[h.hand_qpos], hand_qdot=d.qvel[h.hand_dof],
             tactile=self._last_reading.copy(),
-            pad_pos=d.site_xpos[h.pad_sites], pad_rot=d.geom_xmat[h.pad_geoms].reshape(-1, 3, 3),
+            pad_pos=d.site_xpos[h.pad_sites], pad_rot=pad_rot,
             palm_pos=d.site_xpos[h.palm_site].copy(), palm_rot=d.site_xmat[h.palm_site].reshape(3, 3).copy(),
             mechanism=mech.state() if mech is not None else {})
 

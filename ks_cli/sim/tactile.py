@@ -89,9 +89,13 @@ def pad_contact_forces(model: Any, data: Any, pad_geoms: np.ndarray, contacts: C
     return np.array(fsum), point, np.array(cnt, dtype=int)
 
 
-def world_to_pad(data: Any, pad_geoms: np.ndarray, force_world: np.ndarray) -> np.ndarray:
-    """Express world forces (P, 3) in the pad frames as ``[normal, t1, t2]`` readings (P, 3)."""
-    R = data.geom_xmat[np.asarray(pad_geoms, dtype=int)].reshape(-1, 3, 3)
+def world_to_pad(data: Any, pad_geoms: np.ndarray, force_world: np.ndarray, pad_rot: np.ndarray | None = None
+                 ) -> np.ndarray:
+    """Express world forces (P, 3) in the pad frames as ``[normal, t1, t2]`` readings (P, 3).
+
+    ``pad_rot`` (P, 3, 3): the pads' rotations ``data.geom_xmat[pad_geoms].reshape(-1, 3, 3)`` at
+    this state when the caller has them."""
+    R = data.geom_xmat[np.asarray(pad_geoms, dtype=int)].reshape(-1, 3, 3) if pad_rot is None else pad_rot
     local = einsum("pji,pj->pi", R, force_world)  # R^T f
     return local[:, [2, 0, 1]]
 
@@ -179,11 +183,13 @@ class TactileArray:
         f, _, _ = pad_contact_forces(model, data, self.pad_geoms)
         return world_to_pad(data, self.pad_geoms, f)
 
-    def update(self, model: Any, data: Any, forces_world: np.ndarray | None = None) -> np.ndarray:
+    def update(self, model: Any, data: Any, forces_world: np.ndarray | None = None,
+               pad_rot: np.ndarray | None = None) -> np.ndarray:
         """Advance the sensor to ``data.time``; call it every simulation (or control) step.
 
         ``forces_world`` (P, 3): the pads' true contact forces at this state when the caller has
-        already computed them (`pad_contact_forces`), to avoid a second pass over the contacts.
+        already computed them (`pad_contact_forces`), to avoid a second pass over the contacts;
+        ``pad_rot`` (P, 3, 3) the pads' rotations at this state (`world_to_pad`).
 
         Returns
         -------
@@ -191,7 +197,8 @@ class TactileArray:
             The sample held now (a copy), N.
         """
         t = float(data.time)
-        true = self.true_forces(model, data) if forces_world is None else world_to_pad(data, self.pad_geoms, forces_world)
+        true = (self.true_forces(model, data) if forces_world is None
+                else world_to_pad(data, self.pad_geoms, forces_world, pad_rot))
         self._buf.append((t, true))
         if t + 1e-12 >= self._next:
             target = t - self.latency_s
