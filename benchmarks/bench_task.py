@@ -11,7 +11,8 @@ need, hand law, current law), physics (the ``mj_step`` calls) and other (the res
 time: the environment's sensing and monitors, the log, the motion profiles, model build and
 planning). The baseline, measured in the same run, is the physics-only real-time factor of the
 same world (``mj_step`` alone with the command held): the episode's RTF is printed as a fraction
-of it. Target: >= 5x real time with perception in both modes.
+of it. Target: >= 5x real time with perception in both modes. The CPU time of the process (all its
+threads: the depth camera casts its rays in 2) is printed beside the wall time.
 
     python benchmarks/bench_task.py                 # RTF + control step (egg, both modes)
     python benchmarks/bench_task.py --quick         # smoke test (fewer training scenes, one repeat)
@@ -94,20 +95,23 @@ def episode_timing(task: str, model, clf, perception: bool, repeats: int, actuat
     hand = load_hand()
     cfg = load_task_config(task)
     ref = reference_from_model(model, cfg.object.kind)
-    best = None
+    best, best_cpu = None, 0.0
     for _ in range(repeats):   # the same seeded episode; the fastest run (the least disturbed by load)
+        c0 = time.process_time()
         res = run_episode(cfg, hand, ref, clf if perception else None,
                           EpisodeOptions(perception=perception, seed=5, randomize=True, log_rate=100.0,
                                          actuation=actuation, motor_network=network))
+        cpu = time.process_time() - c0   # all threads of the process (the camera casts rays in 2)
         if best is None or res.wall_time < best.wall_time:
-            best = res
+            best, best_cpu = res, cpu
     res = best
     tm = res.timing
     steps = max(int(tm["steps"]), 1)
     other = res.wall_time - tm["perception"] - tm["controller"] - tm["physics"]
     phys_rtf = physics_only_rtf(task, actuation, 5)
     return {"actuation": actuation, "success": res.success, "reason": res.reason, "sim_time_s": res.sim_time,
-            "wall_time_s": res.wall_time, "real_time_factor": res.real_time_factor, "perception_time_s": tm["perception"],
+            "wall_time_s": res.wall_time, "real_time_factor": res.real_time_factor, "cpu_time_s": best_cpu,
+            "cpu_real_time_factor": res.sim_time / max(best_cpu, 1e-9), "perception_time_s": tm["perception"],
             "perception_us_per_step": tm["perception"] / steps * 1e6,
             "controller_us_per_step": tm["controller"] / steps * 1e6, "physics_us_per_step": tm["physics"] / steps * 1e6,
             "other_us_per_step": other / steps * 1e6,
@@ -157,7 +161,8 @@ def main() -> int:
         for key in ("position_with_perception", "current_with_perception", "position_without_perception"):
             v = out[key]
             print(f"egg episode, {key.replace('_', ' ')}: {v['sim_time_s']:.1f} s simulated in {v['wall_time_s']:.2f} s "
-                  f"-> real-time factor {v['real_time_factor']:.2f}x (target >= 5x) = {v['rtf_vs_physics_only']:.3f} of "
+                  f"-> real-time factor {v['real_time_factor']:.2f}x (target >= 5x; CPU {v['cpu_time_s']:.2f} s, "
+                  f"{v['cpu_real_time_factor']:.2f}x per CPU second) = {v['rtf_vs_physics_only']:.3f} of "
                   f"the physics-only RTF {v['physics_only_rtf']:.1f}x of the same world; per 2 ms control step "
                   f"({v['control_steps']} steps): perception {v['perception_us_per_step']:.0f} us, controller "
                   f"{v['controller_us_per_step']:.0f} us, physics {v['physics_us_per_step']:.0f} us, other "
