@@ -22,7 +22,7 @@ from ks_cli.perception.clustering import euclidean_clusters
 from ks_cli.perception.features import FEATURE_NAMES, FEATURE_SET, cluster_features
 from ks_cli.perception.grid_clustering import organised_clusters
 from ks_cli.perception.params import OBJECT_RULES, PerceptionParams
-from ks_cli.perception.pose import estimate_pose
+from ks_cli.perception.pose import estimate_poses
 from ks_cli.perception.result import PerceivedObject, PerceptionResult
 from ks_cli.perception.segmentation import peel_planes
 from ks_cli.perception.splitting import split_clusters_two_grids
@@ -251,8 +251,8 @@ def perceive(
 
     t = time.perf_counter()
     objects = []
-    for k, m in enumerate(members):
-        pose = estimate_pose(m, table.coefficients, vp, labels[k], _prior_radius(labels[k]))
+    poses = estimate_poses(members, table.coefficients, vp, list(labels), [_prior_radius(lab) for lab in labels])
+    for k, (m, pose) in enumerate(zip(members, poses)):
         objects.append(PerceivedObject(
             label=labels[k], confidence=float(conf[k]), n_points=len(m), centroid=pose.centroid,
             centroid_raw=pose.centroid_raw, orientation_wxyz=pose.orientation_wxyz, extent=pose.extent,

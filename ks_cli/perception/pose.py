@@ -25,7 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ks_cli.perception.features import cross3, min_area_rectangle, table_basis
+from ks_cli.perception.features import cross3, table_basis
+from ks_cli.perception.rectangles import min_area_rectangles
 from ks_cli.transforms import quat_wxyz_from_matrix
 
 SHAPE_PRIORS: dict[str, str] = {"egg": "round", "grape": "round", "sphere": "round"}
@@ -111,12 +112,30 @@ def estimate_pose(points: np.ndarray, table: np.ndarray, viewpoint: np.ndarray, 
     label : class label (chooses the shape prior).
     prior_radius : m, starting radius of the sphere fit (default: half the footprint's short side).
     """
-    pts = np.asarray(points, dtype=np.float64)
+    return estimate_poses([points], table, viewpoint, [label], [prior_radius])[0]
+
+
+def estimate_poses(clusters: list[np.ndarray], table: np.ndarray, viewpoint: np.ndarray,
+                   labels: list[str] | None = None,
+                   prior_radii: list[float | None] | None = None) -> list[ObjectPose]:
+    """`estimate_pose` of every cluster (M_k, 3) standing on ``table``, with its label and prior
+    radius, the footprint rectangles of all clusters in one batched pass
+    (`rectangles.min_area_rectangles`: the same numbers as one by one)."""
     n, d = np.asarray(table[:3], dtype=float), float(table[3])
-    raw = pts.mean(axis=0)
     basis = table_basis(n)
-    uv = pts @ basis
-    centre_uv, sides, ang = min_area_rectangle(uv)
+    pts_all = [np.asarray(p, dtype=np.float64) for p in clusters]
+    labels = [""] * len(pts_all) if labels is None else list(labels)
+    prior_radii = [None] * len(pts_all) if prior_radii is None else list(prior_radii)
+    rects = min_area_rectangles([pts @ basis for pts in pts_all])
+    return [_pose(pts, n, d, basis, rect, np.asarray(viewpoint, dtype=float), lab, r0)
+            for pts, rect, lab, r0 in zip(pts_all, rects, labels, prior_radii)]
+
+
+def _pose(pts: np.ndarray, n: np.ndarray, d: float, basis: np.ndarray,
+          rect: tuple[np.ndarray, np.ndarray, float], viewpoint: np.ndarray, label: str,
+          prior_radius: float | None) -> ObjectPose:
+    raw = pts.mean(axis=0)
+    centre_uv, sides, ang = rect
     h = pts @ n + d
     top = float(np.percentile(h, 99)) if len(h) >= 10 else float(h.max())
     # support frame
@@ -128,7 +147,7 @@ def estimate_pose(points: np.ndarray, table: np.ndarray, viewpoint: np.ndarray, 
     radius = float("nan")
     if prior == "round" and len(pts) >= 8:
         r0 = float(prior_radius) if prior_radius else max(float(sides[1]) / 2.0, 1e-3)
-        ray = raw - np.asarray(viewpoint, dtype=float)
+        ray = raw - viewpoint
         ray /= max(np.linalg.norm(ray), 1e-12)
         c, radius = fit_sphere(pts, raw + r0 * ray, r0)
         c = c - (float(c @ n + d) - top / 2.0) * n
