@@ -26,7 +26,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from ks_cli.perception.features import cross3, table_basis
-from ks_cli.perception.percentiles import group_percentile
 from ks_cli.perception.rectangles import min_area_rectangles
 from ks_cli.transforms import quat_wxyz_from_matrix
 
@@ -128,21 +127,17 @@ def estimate_poses(clusters: list[np.ndarray], table: np.ndarray, viewpoint: np.
     labels = [""] * len(pts_all) if labels is None else list(labels)
     prior_radii = [None] * len(pts_all) if prior_radii is None else list(prior_radii)
     rects = min_area_rectangles([pts @ basis for pts in pts_all])
-    heights = [pts @ n + d for pts in pts_all]
-    # top height: the 99th percentile of each cluster's heights (its maximum below 10 points), one sort for all
-    sizes = np.array([len(h) for h in heights], dtype=np.int64)
-    tops = group_percentile(np.concatenate(heights), np.repeat(np.arange(len(heights)), sizes), len(heights), 99) \
-        if heights else np.zeros(0)
-    tops = [float(t) if len(h) >= 10 else float(h.max()) for t, h in zip(tops, heights)]
-    return [_pose(pts, top, n, d, basis, rect, np.asarray(viewpoint, dtype=float), lab, r0)
-            for pts, top, rect, lab, r0 in zip(pts_all, tops, rects, labels, prior_radii)]
+    return [_pose(pts, n, d, basis, rect, np.asarray(viewpoint, dtype=float), lab, r0)
+            for pts, rect, lab, r0 in zip(pts_all, rects, labels, prior_radii)]
 
 
-def _pose(pts: np.ndarray, top: float, n: np.ndarray, d: float, basis: np.ndarray,
+def _pose(pts: np.ndarray, n: np.ndarray, d: float, basis: np.ndarray,
           rect: tuple[np.ndarray, np.ndarray, float], viewpoint: np.ndarray, label: str,
           prior_radius: float | None) -> ObjectPose:
     raw = pts.mean(axis=0)
     centre_uv, sides, ang = rect
+    h = pts @ n + d
+    top = float(np.percentile(h, 99)) if len(h) >= 10 else float(h.max())
     # support frame
     x = basis @ np.array([np.cos(ang), np.sin(ang)])
     x = _sign_stable(x, (np.array([1.0, 0, 0]), np.array([0, 1.0, 0])))
