@@ -1,0 +1,53 @@
+"""Batched footprint rectangles and poses (issue 11): the same numbers as one cluster at a time."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ks_cli.perception.features import min_area_rectangle, table_basis
+from ks_cli.perception.pose import estimate_pose, estimate_poses
+from ks_cli.perception.rectangles import min_area_rectangles
+
+
+def _sets(rng):
+    sets = [rng.normal(size=(int(n), 2)) * rng.uniform(0.01, 0.3, 2) for n in rng.integers(1, 2500, 25)]
+    sets += [np.round(s, 2) for s in sets[:8]]  # many collinear and repeated points
+    sets += [np.zeros((6, 2)), np.array([[0.0, 0.0], [1.0, 1.0], [2.0, 2.0]]),  # degenerate hulls
+             np.array([[0, 0], [2, 0], [2, 1], [0, 1], [1, 0.5]], dtype=float)]
+    return sets
+
+
+def test_batched_rectangles_equal_one_by_one_bit_for_bit():
+    sets = _sets(np.random.default_rng(5))
+    for (c, s, a), (cb, sb, ab) in zip((min_area_rectangle(x) for x in sets), min_area_rectangles(sets)):
+        assert np.array_equal(c, cb) and np.array_equal(s, sb) and a == ab
+    c, s, a = min_area_rectangles([sets[-1]])[0]  # the 2 x 1 box: closed form
+    assert np.allclose(c, [1, 0.5]) and np.allclose(s, [2, 1]) and abs(a) < 1e-9
+    assert min_area_rectangles([]) == []
+
+
+def test_rotated_box_footprint_and_batched_poses():
+    rng = np.random.default_rng(2)
+    table = np.array([0.0, 0.0, 1.0, -0.7])  # z = 0.7
+    clusters, truth = [], []
+    for k in range(6):
+        yaw, half = rng.uniform(-1.2, 1.2), np.array([rng.uniform(0.04, 0.08), rng.uniform(0.01, 0.03), 0.05])
+        local = rng.uniform(-1, 1, (800, 3)) * half + [0, 0, half[2]]
+        c, s = np.cos(yaw), np.sin(yaw)
+        R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+        centre = np.array([0.3 * k, -0.2, 0.7])
+        clusters.append(local @ R.T + centre)
+        truth.append((centre + [0, 0, half[2]], 2 * half[:2]))
+    vp = np.array([0.0, 0.0, 1.5])
+    labels = ["box", "egg", "", "box", "grape", ""]
+    batch = estimate_poses(clusters, table, vp, labels, [None, 0.025, None, None, 0.01, None])
+    for m, lab, r0, p, (centre, sides) in zip(clusters, labels, [None, 0.025, None, None, 0.01, None], batch, truth):
+        one = estimate_pose(m, table, vp, lab, r0)
+        for f in ("centroid", "centroid_raw", "rotation", "orientation_wxyz", "extent", "correction"):
+            assert np.array_equal(getattr(one, f), getattr(p, f))
+        assert one.prior == p.prior and (np.isnan(one.radius) and np.isnan(p.radius) or one.radius == p.radius)
+        if p.prior == "upright":  # the footprint rectangle of a box: its sides and centre
+            assert np.allclose(p.extent[:2], sides, atol=0.01) and np.allclose(p.centroid, centre, atol=0.01)
+    uv = clusters[0] @ table_basis(table[:3])
+    assert np.array_equal(min_area_rectangle(uv)[1], batch[0].extent[:2])
+
