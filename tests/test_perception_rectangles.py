@@ -1,4 +1,4 @@
-"""Batched footprint rectangles and poses (issue 11): the same numbers as one cluster at a time."""
+"""Batched footprint rectangles and poses, fast percentiles (issue 11): the same numbers as numpy one at a time."""
 
 from __future__ import annotations
 
@@ -51,3 +51,16 @@ def test_rotated_box_footprint_and_batched_poses():
     uv = clusters[0] @ table_basis(table[:3])
     assert np.array_equal(min_area_rectangle(uv)[1], batch[0].extent[:2])
 
+
+
+def test_percentile_equals_numpy_bit_for_bit():
+    from ks_cli.perception.order_stats import percentile
+
+    rng = np.random.default_rng(3)
+    for trial in range(300):
+        vals = rng.normal(size=int(rng.integers(1, 2000))) * 10 ** rng.uniform(-3, 1)
+        if trial % 2:
+            vals = np.round(vals, 2)  # ties
+        for q in (0, 5, 37.5, 50, 95, 99, 100):
+            assert percentile(vals, q) == np.percentile(vals, q)
+    assert percentile(np.array([4.0, 1.0, 3.0, 2.0]), 50) == 2.5 and percentile(np.array([7.0]), 99) == 7.0

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ks_cli.perception.features import cross3, table_basis
+from ks_cli.perception.order_stats import percentile
 from ks_cli.perception.rectangles import min_area_rectangles
 from ks_cli.transforms import quat_wxyz_from_matrix
 
@@ -137,7 +138,7 @@ def _pose(pts: np.ndarray, n: np.ndarray, d: float, basis: np.ndarray,
     raw = pts.mean(axis=0)
     centre_uv, sides, ang = rect
     h = pts @ n + d
-    top = float(np.percentile(h, 99)) if len(h) >= 10 else float(h.max())
+    top = percentile(h, 99) if len(h) >= 10 else float(h.max())
     # support frame
     x = basis @ np.array([np.cos(ang), np.sin(ang)])
     x = _sign_stable(x, (np.array([1.0, 0, 0]), np.array([0, 1.0, 0])))

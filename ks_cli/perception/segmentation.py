@@ -20,6 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import sparse
 
+from ks_cli.perception.order_stats import percentile
+
 
 @dataclass(frozen=True)
 class Plane:
@@ -80,8 +82,8 @@ def _inplane_extent(points: np.ndarray, normal: np.ndarray) -> np.ndarray:
         return np.zeros(2)
     _, vecs = np.linalg.eigh(uv.T @ uv)
     proj = uv @ vecs[:, ::-1]
-    lo, hi = np.percentile(proj, [5, 95], axis=0)
-    return hi - lo
+    cols = [np.ascontiguousarray(proj[:, k]) for k in range(2)]
+    return np.array([percentile(c, 95) - percentile(c, 5) for c in cols])
 
 
 def adaptive_iterations(inlier_fraction: float, probability: float, sample_size: int = 3) -> int:

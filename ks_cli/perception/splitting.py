@@ -32,6 +32,8 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse.csgraph import connected_components
 
+from ks_cli.perception.order_stats import percentile
+
 # the 13 "forward" offsets of the 26-neighbourhood (each undirected link once)
 _OFFSETS = np.array([(dx, dy, dz) for dx in (-1, 0, 1) for dy in (-1, 0, 1) for dz in (-1, 0, 1)
                      if (dx, dy, dz) > (0, 0, 0)], dtype=np.int64)
@@ -294,7 +296,7 @@ def _merge_contained(seg: np.ndarray, inv: np.ndarray, pts: np.ndarray, ei: np.n
     order = np.argsort(point_seg, kind="stable")  # one sort instead of a mask over the points per piece
     bounds = np.searchsorted(point_seg[order], np.arange(int(seg.max()) + 2))
     members = {int(k): order[bounds[k]:bounds[k + 1]] for k in np.unique(pairs)}
-    top = {k: float(np.percentile(height[m], 95)) for k, m in members.items()}
+    top = {k: percentile(height[m], 95) for k, m in members.items()}
     hulls = {}
 
     def inside(x: int, y: int) -> bool:  # x lies inside y's footprint and not above it
