@@ -8,7 +8,7 @@ One step maps a Cartesian pose error of the tool frame to a joint update::
 posture, the step clipped to a maximum joint speed and the result clipped to the joint limits;
 joints pushed against a limit are frozen and the step re-solved without them (so that the other
 joints take over the motion). The Jacobian comes from the caller (MuJoCo's ``mj_jacSite`` in the
-simulation, `ks_cli.control.kinematics.panda_jacobian` elsewhere), so the function is pure.
+simulation, `ks_cli.control.arm_kinematics.panda_jacobian` elsewhere), so the function is pure.
 
 Orientation errors are rotation vectors (axis * angle) of ``R_target R^T``, so that a 180 degree
 turn (pouring) is reached by a sequence of intermediate targets (`slerp_quat`) rather than one
@@ -21,6 +21,8 @@ import math
 
 import numpy as np
 
+_EYE = {m: np.eye(m) for m in range(1, 7)}
+
 
 def vec_norm(v: np.ndarray) -> float:
     """``np.linalg.norm`` of a vector, the same number (``sqrt(v . v)``) without its overhead."""
@@ -31,15 +33,16 @@ def rotation_error(R_current: np.ndarray, R_target: np.ndarray) -> np.ndarray:
     """Rotation vector (3,) of ``R_target R_current^T`` (world frame), angle in [0, pi]."""
     Re = np.asarray(R_target) @ np.asarray(R_current).T
     cos = min(max((Re.trace() - 1.0) / 2.0, -1.0), 1.0)
-    angle = np.arccos(cos)
-    v = np.array([Re[2, 1] - Re[1, 2], Re[0, 2] - Re[2, 0], Re[1, 0] - Re[0, 1]])
+    angle = np.arccos(cos)   # numpy's arccos (not math.acos: their last bits differ)
+    r = Re.tolist()   # Python floats: numpy's scalar arithmetic without its per-element cost
+    v = np.array([r[2][1] - r[1][2], r[0][2] - r[2][0], r[1][0] - r[0][1]])
     if angle < 1e-9:
         return 0.5 * v
     if np.pi - angle < 1e-6:  # axis from the symmetric part
         M = (Re + np.eye(3)) / 2.0
         axis = M[:, int(np.argmax(np.diag(M)))]
         return angle * axis / np.linalg.norm(axis)
-    return angle * v / (2.0 * np.sin(angle))
+    return angle * v / (2.0 * math.sin(angle))
 
 
 def slerp_quat(q0: np.ndarray, q1: np.ndarray, u: float) -> np.ndarray:
@@ -54,7 +57,7 @@ def slerp_quat(q0: np.ndarray, q1: np.ndarray, u: float) -> np.ndarray:
         q = q0 + u * (q1 - q0)
         return q / vec_norm(q)
     th = np.arccos(d)
-    return (np.sin((1 - u) * th) * q0 + np.sin(u * th) * q1) / np.sin(th)
+    return (math.sin((1 - u) * th) * q0 + math.sin(u * th) * q1) / math.sin(th)
 
 
 def dls_step(
@@ -107,7 +110,7 @@ def dls_step(
         err = err * w
     m, n = J.shape
     q_rest_a = None if (q_rest is None or null_gain <= 0.0) else np.asarray(q_rest, dtype=float)
-    eye_m = np.eye(m)
+    eye_m = _EYE[m] if m in _EYE else np.eye(m)
     # fast path (every joint free), the same arithmetic as the loop below
     dq0 = np.zeros(n) if q_rest_a is None else null_gain * (q_rest_a - q)
     dq = dq0 + J.T @ np.linalg.solve(J @ J.T + damping ** 2 * eye_m, err - J @ dq0)

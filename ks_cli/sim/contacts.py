@@ -12,15 +12,25 @@ pyramidal cones, whose forces must be decoded from the pyramid edges, use the pe
 `contacts_touching` lists the contacts of the state between a geom set and anything else, from
 plain Python lists: a world has a handful of contacts per step, so this is faster than numpy's
 per-call overhead, and it runs every control step.
+
+`surface_normals` gives the true inward normals of an object's geom at contact points (the
+monitors' friction cones).
+
+`active_contacts` reads the state's contacts once (`ContactState`: the pairs, the forces on
+geom2 and the points of every contact with constraint rows) for the consumers of one control
+step (the fingertip sensors and the breakage monitor); a contact's force does not depend on
+which other contacts are computed with it, so the numbers are those of separate calls.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 _ELLIPTIC = 1   # mujoco.mjtCone.mjCONE_ELLIPTIC
+_COLS = np.arange(3)
 
 
 def contacts_touching(data: Any, geoms: dict[int, int]) -> list[tuple[int, int, int, int, int]]:
@@ -44,7 +54,46 @@ def contacts_touching(data: Any, geoms: dict[int, int]) -> list[tuple[int, int, 
     return out
 
 
-def contact_forces(model: Any, data: Any, index: np.ndarray | list[int] | None = None
+@dataclass(frozen=True)
+class ContactState:
+    """The contacts with constraint rows of one state (`active_contacts`), in contact order.
+
+    ``index`` (n,) contact indices into ``data.contact``, ``pairs`` the (geom1, geom2) of each,
+    ``force`` (n, 3) the force geom2 receives (world, N), ``normal`` (n,) the contact-frame normal
+    component (N), ``pos`` (n, 3) the contact points (m); ``row`` maps a contact index to its row.
+    """
+
+    index: list[int]
+    pairs: list[tuple[int, int]]
+    force: np.ndarray
+    normal: np.ndarray
+    pos: np.ndarray
+    row: dict[int, int]
+
+    def touching(self, geoms: dict[int, int]) -> list[tuple[int, int, int, int, int]]:
+        """`contacts_touching` of this state: ``(contact index, geom1, geom2, slot1, slot2)``."""
+        out = []
+        for i, (g1, g2) in zip(self.index, self.pairs):
+            k1, k2 = geoms.get(g1, -1), geoms.get(g2, -1)
+            if k1 >= 0 or k2 >= 0:
+                out.append((i, g1, g2, k1, k2))
+        return out
+
+
+def active_contacts(model: Any, data: Any) -> ContactState:
+    """Every contact of the state with constraint rows and its force (one pass, see the module doc)."""
+    ncon = int(data.ncon)
+    if not ncon:
+        return ContactState([], [], np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3)), {})
+    con = data.contact
+    sel = np.flatnonzero(con.efc_address[:ncon] >= 0)
+    idx = sel.tolist()
+    _, force, normal = contact_forces(model, data, sel, con)
+    return ContactState(idx, [tuple(p) for p in con.geom[sel].tolist()], force, normal, con.pos[sel],
+                        {i: j for j, i in enumerate(idx)})
+
+
+def contact_forces(model: Any, data: Any, index: np.ndarray | list[int] | None = None, con: Any = None
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Force on geom2 (world) of contacts with constraint rows.
 
@@ -52,6 +101,7 @@ def contact_forces(model: Any, data: Any, index: np.ndarray | list[int] | None =
     ----------
     index : contact indices into ``data.contact`` (each with ``efc_address >= 0``); default:
         every active contact with constraint rows.
+    con : ``data.contact`` when the caller has it.
 
     Returns
     -------
@@ -62,24 +112,49 @@ def contact_forces(model: Any, data: Any, index: np.ndarray | list[int] | None =
     import mujoco
 
     ncon = int(data.ncon)
-    con = data.contact
+    con = data.contact if con is None else con
     if index is None:
-        index = [i for i, a in enumerate(con.efc_address[:ncon].tolist()) if a >= 0] if ncon else []
-    idx = [int(i) for i in index]
-    f3 = np.zeros((len(idx), 3))
-    if not idx:
-        return np.zeros(0, dtype=int), f3, np.zeros(0)
+        index = np.flatnonzero(con.efc_address[:ncon] >= 0) if ncon else []
+    idx = np.asarray(index, dtype=int).reshape(-1)
+    if not idx.size:
+        return np.zeros(0, dtype=int), np.zeros((0, 3)), np.zeros(0)
     if int(model.opt.cone) == _ELLIPTIC:
-        efc = data.efc_force
-        adr, dim = con.efc_address, con.dim
-        for j, i in enumerate(idx):
-            a, n = int(adr[i]), min(int(dim[i]), 3)
-            f3[j, :n] = efc[a:a + n]
+        # the first min(dim, 3) rows of each contact's efc_force (normal, tangential 1, 2), gathered
+        # at once: copies, so the numbers of a per-contact slice
+        take = con.efc_address[idx][:, None] + _COLS
+        dim = con.dim[idx]
+        if dim.min() >= 3:   # every contact has friction rows (the worlds' condim 3 / 4 / 6)
+            f3 = data.efc_force[take]
+        else:
+            inside = _COLS < dim[:, None]
+            f3 = np.where(inside, data.efc_force[np.where(inside, take, 0)], 0.0)
     else:
+        f3 = np.zeros((idx.size, 3))
         f6 = np.zeros(6)
-        for j, i in enumerate(idx):
+        for j, i in enumerate(idx.tolist()):
             mujoco.mj_contactForce(model, data, i, f6)
             f3[j] = f6[:3]
     frames = con.frame[idx].reshape(-1, 3, 3)
     force = np.matmul(frames.transpose(0, 2, 1), f3[:, :, None])[:, :, 0]
-    return np.array(idx, dtype=int), force, f3[:, 0].copy()
+    return idx.copy(), force, f3[:, 0].copy()
+
+
+def surface_normals(model: Any, data: Any, geom: int, points: np.ndarray, centre: np.ndarray) -> np.ndarray:
+    """Inward surface normals (pad -> object) at contact points on the object's first geom: the
+    gradient of the ellipsoid's implicit function for an ellipsoid; the radial direction for a
+    sphere; for a cylinder the horizontal radial direction (in the body frame)."""
+    R = data.geom_xmat[geom].reshape(3, 3)
+    c = data.geom_xpos[geom]
+    local = (np.asarray(points, dtype=float) - c) @ R
+    gtype = int(model.geom_type[geom])
+    size = np.asarray(model.geom_size[geom], dtype=float)
+    if gtype == 4:                       # ellipsoid: grad (x/a)^2 + ... = 2 x / a^2
+        g = local / (size[None, :3] ** 2)
+    elif gtype == 5:                     # cylinder: radial in the body's xy plane
+        g = local * np.array([1.0, 1.0, 0.0])
+    else:
+        g = local
+    out = -(g @ R.T)
+    n = np.sqrt(np.add.reduce(out * out, axis=1, keepdims=True))   # np.linalg.norm(axis=1)'s arithmetic
+    fallback = np.asarray(centre, dtype=float)[None, :] - points
+    return np.where(n > 1e-9, out / np.maximum(n, 1e-12), fallback)
