@@ -21,7 +21,7 @@ import math
 
 import numpy as np
 
-from ks_cli.control.kernels import solve
+from ks_cli.control.fast_numpy import solve
 
 _EYE = {m: np.eye(m) for m in range(1, 7)}
 

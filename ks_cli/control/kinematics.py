@@ -29,8 +29,8 @@ from ks_cli.control.arm_kinematics import (  # noqa: F401  (the arm's names, re-
     panda_fk,
     panda_jacobian,
 )
+from ks_cli.control.fast_numpy import einsum
 from ks_cli.control.hand_geometry import FINGERS, HandGeometry, Link, hand_geometry  # noqa: F401  (re-exported)
-from ks_cli.control.kernels import einsum
 
 
 def _check_theta(hand: HandConfig, theta: np.ndarray) -> np.ndarray:

@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from ks_cli.config import HandConfig
-from ks_cli.control.kernels import einsum
+from ks_cli.control.fast_numpy import einsum
 from ks_cli.control.kinematics import fingertip_frames, fingertip_jacobian, hand_geometry
 from ks_cli.errors import KsError
 

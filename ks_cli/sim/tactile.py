@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from ks_cli.config import HandConfig
-from ks_cli.control.kernels import einsum
+from ks_cli.control.fast_numpy import einsum
 from ks_cli.errors import KsError
 from ks_cli.sim.contacts import ContactState, contact_forces, contacts_touching
 

@@ -19,9 +19,9 @@ from typing import Any
 import numpy as np
 
 from ks_cli.config import HandConfig
+from ks_cli.control.fast_numpy import einsum
 from ks_cli.control.grasp import grip_weights
 from ks_cli.control.ik import dls_step, rotation_error, vec_norm
-from ks_cli.control.kernels import einsum
 from ks_cli.control.mapping import FINGER_ORDER, posture
 from ks_cli.control.synergy import (
     ObjectPrior,

@@ -1,11 +1,11 @@
-"""`ks_cli.control.kernels`: numpy's kernels without the wrappers give the public functions' bits."""
+"""`ks_cli.control.fast_numpy`: numpy's kernels without the wrappers give the public functions' bits."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from ks_cli.control.kernels import einsum, solve
+from ks_cli.control.fast_numpy import einsum, solve
 
 
 @pytest.mark.parametrize("m", [3, 6])

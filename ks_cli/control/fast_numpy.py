@@ -3,7 +3,7 @@
 A 2 ms control step makes a few hundred numpy calls on arrays of 3 to 42 numbers; there the
 wrappers' argument handling costs more than the arithmetic. These functions call the very kernels
 the public functions dispatch to, so the results are the same bits (tested against the public
-functions in `tests/test_control_kernels.py`):
+functions in `tests/test_control_fast_numpy.py`):
 
 * `einsum(subscripts, *operands)`: ``np.einsum`` without ``optimize`` runs ``c_einsum`` on its
   arguments unchanged (``numpy._core.einsumfunc``); this calls it directly (~1 us less a call).
