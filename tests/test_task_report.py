@@ -10,7 +10,16 @@ import pytest
 
 from ks_cli.resources import task_config_path
 from ks_cli.sim.task_config import load_task_config
-from ks_cli.tasks.report import DOCS_END, DOCS_START, MODES, config_fingerprint, records_match, render_table, run_block
+from ks_cli.tasks.report import (
+    DOCS_END,
+    DOCS_START,
+    MODES,
+    block_options,
+    config_fingerprint,
+    records_match,
+    render_table,
+    run_block,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 REPORT = REPO / "tests" / "regression" / "task_trials.json"
@@ -23,9 +32,11 @@ def _report() -> dict:
 def test_report_is_complete_and_consistent():
     rep = _report()
     assert set(rep["tasks"]) == {"egg", "ketchup", "grape"}
-    for blocks in rep["tasks"].values():
+    for task, blocks in rep["tasks"].items():
         assert set(blocks) == set(MODES)
-        for b in blocks.values():
+        for mode, b in blocks.items():
+            # run under the shipped configs: a changed constant makes the file stale (regenerate it)
+            assert b["options"] == block_options(task, mode, rep["n"], rep["report_seeds"][0]), (task, mode)
             s, trials = b["summary"], b["trials"]
             assert s["n"] == len(trials) == rep["n"]
             assert [t["seed"] for t in trials] == list(range(rep["report_seeds"][0], rep["report_seeds"][1] + 1))
@@ -66,15 +77,8 @@ def test_config_fingerprint_follows_constants_not_comments(tmp_path):
     assert config_fingerprint("grape", other) != ref
 
 
-#: The grape's touch block predates the regulation sweep (band 0.3-0.6 N, prior 1.7 N, and the
-#: back-off fix; docs/tasks.md "Touch gets the same care"): its first seeds no longer reproduce.
-#: For the integrator: regenerate the report, then remove this mark (strict: a pass fails).
-_GRAPE_STALE = pytest.mark.xfail(strict=True, reason="grape touch block predates the band sweep: regenerate "
-                                                     "tests/regression/task_trials.json, then remove this mark")
-
-
 @pytest.mark.slow
-@pytest.mark.parametrize("task", ["egg", "ketchup", pytest.param("grape", marks=_GRAPE_STALE)])
+@pytest.mark.parametrize("task", ["egg", "ketchup", "grape"])
 def test_first_two_seeds_reproduce_the_report(task, tmp_path_factory):
     rep = _report()
     train_dir = tmp_path_factory.getbasetemp() / "report_train"   # shared by the parametrised cases
