@@ -114,7 +114,7 @@ class Checkpoint:
             if not parent.is_dir():
                 raise KsError("output folder does not exist", parent)
             self.folder.mkdir()
-            _atomic_write_text(mpath, json.dumps(manifest, indent=2))
+            atomic_write_text(mpath, json.dumps(manifest, indent=2))
 
     def unit_path(self, index: int) -> Path:
         return self.folder / f"unit_{index:06d}.h5"
@@ -135,7 +135,8 @@ class Checkpoint:
         self.codec.save(self.unit_path(index), result)
 
 
-def _atomic_write_text(path: Path, text: str) -> None:
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` atomically (temporary file in the same folder, fsync, rename)."""
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as fh:

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from ks_cli.config import load_hand
 from ks_cli.resources import task_config_path
 from ks_cli.sim.task_config import load_task_config
 from ks_cli.tasks.report import (
@@ -31,12 +32,14 @@ def _report() -> dict:
 
 def test_report_is_complete_and_consistent():
     rep = _report()
+    hand = load_hand()
     assert set(rep["tasks"]) == {"egg", "ketchup", "grape"}
     for task, blocks in rep["tasks"].items():
         assert set(blocks) == set(MODES)
         for mode, b in blocks.items():
             # run under the shipped configs: a changed constant makes the file stale (regenerate it)
-            assert b["options"] == block_options(task, mode, rep["n"], rep["report_seeds"][0]), (task, mode)
+            assert b["options"] == block_options(load_task_config(task), hand, mode, rep["n"], rep["report_seeds"][0]), \
+                (task, mode)
             s, trials = b["summary"], b["trials"]
             assert s["n"] == len(trials) == rep["n"]
             assert [t["seed"] for t in trials] == list(range(rep["report_seeds"][0], rep["report_seeds"][1] + 1))
@@ -72,9 +75,10 @@ def test_config_fingerprint_follows_constants_not_comments(tmp_path):
     same.write_text("# a comment only\n" + text, encoding="utf-8")
     other = tmp_path / "other.toml"
     other.write_text(text.replace(line, "force_max = 1.2"), encoding="utf-8")
-    ref = config_fingerprint("grape")
-    assert len(ref) == 64 and config_fingerprint("grape", same) == ref
-    assert config_fingerprint("grape", other) != ref
+    hand = load_hand()
+    ref = config_fingerprint(load_task_config("grape"), hand)
+    assert len(ref) == 64 and config_fingerprint(load_task_config("grape", same), hand) == ref
+    assert config_fingerprint(load_task_config("grape", other), hand) != ref
 
 
 @pytest.mark.slow

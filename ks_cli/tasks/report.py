@@ -73,29 +73,24 @@ def block_summary(rows: list[Any], summ: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def config_fingerprint(task: str, task_path: str | Path | None = None, hand_path: str | Path | None = None) -> str:
-    """SHA-256 of the parsed task config and hand description (comments and layout do not count):
-    a block of the report is only kept, and a checkpoint only resumed, under the same constants."""
-    from ks_cli.config import load_hand
-    from ks_cli.sim.task_config import load_task_config
-
-    both = {"task": load_task_config(task, task_path).raw, "hand": load_hand(hand_path).raw}
+def config_fingerprint(cfg: Any, hand: Any) -> str:
+    """SHA-256 of a parsed task config (`TaskConfig`) and hand description (`HandConfig`): their
+    TOML tables, so comments and layout do not count. A block of the report is only kept, and a
+    checkpoint only resumed, under the same constants."""
+    both = {"task": cfg.raw, "hand": hand.raw}
     return hashlib.sha256(json.dumps(both, sort_keys=True, default=str).encode("utf-8")).hexdigest()
 
 
-def block_options(task: str, mode: str, n: int, seed: int) -> dict[str, Any]:
+def block_options(cfg: Any, hand: Any, mode: str, n: int, seed: int) -> dict[str, Any]:
     """What identifies a block of the report: task, mode, seeds, training seed, the fixed grip's
     squeeze and the configs' fingerprint (`config_fingerprint`)."""
-    from ks_cli.sim.task_config import load_task_config
-
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
-    cfg = load_task_config(task)
     tactile = mode == "touch"
-    return {"task": task, "mode": mode, "n": n, "report_seeds": [seed, seed + n - 1], "actuation": "current",
+    return {"task": cfg.task, "mode": mode, "n": n, "report_seeds": [seed, seed + n - 1], "actuation": "current",
             "perception": True, "randomize": True, "train_seed": TRAIN_SEED,
             "open_loop_squeeze": None if tactile else cfg.grasp.open_loop_squeeze,
-            "config_sha256": config_fingerprint(task)}
+            "config_sha256": config_fingerprint(cfg, hand)}
 
 
 def run_block(task: str, mode: str, n: int, seed: int, *, train_dir: Path, workers: int = 1,
@@ -111,10 +106,9 @@ def run_block(task: str, mode: str, n: int, seed: int, *, train_dir: Path, worke
     from ks_cli.sim.task_config import load_task_config
     from ks_cli.tasks.rollout import EpisodeOptions, run_trials
 
-    if mode not in MODES:
-        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
     cfg = load_task_config(task)
     hand = load_hand()
+    options = block_options(cfg, hand, mode, n, seed)   # refuses an unknown mode
     paths = train_from_sample(train_dir, hand, TRAIN_SEED)
     ref = reference_from_model(load_synergy_model(paths["model"]), cfg.object.kind, str(paths["model"]))
     clf = load_classifier(paths["classifier"])
@@ -122,7 +116,6 @@ def run_block(task: str, mode: str, n: int, seed: int, *, train_dir: Path, worke
     tactile = mode == "touch"
     opts = EpisodeOptions(tactile=tactile, perception=True, randomize=True, seed=seed, actuation="current",
                           motor_network=net)
-    options = block_options(task, mode, n, seed)
     ckpt = None
     if checkpoint_dir is not None:
         checkpoint_dir.mkdir(parents=True, exist_ok=True)
@@ -201,6 +194,8 @@ def update_docs(docs: Path, report: dict[str, Any]) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from ks_cli.config import load_hand
+    from ks_cli.sim.task_config import load_task_config
     from ks_cli.tasks.registry import TASK_MODULES
 
     ap = argparse.ArgumentParser(description="N report-seed trials per task, touch vs the best fixed grip -> "
@@ -230,7 +225,7 @@ def main(argv: list[str] | None = None) -> int:
     for task in a.tasks:
         for mode in a.modes:
             old = report["tasks"].get(task, {}).get(mode)
-            if old is not None and old["options"] == block_options(task, mode, a.n, a.seed):
+            if old is not None and old["options"] == block_options(load_task_config(task), load_hand(), mode, a.n, a.seed):
                 print(f"{task} {mode}: kept from {a.out}", file=sys.stderr, flush=True)
                 continue
             t0 = time.perf_counter()
@@ -250,17 +245,12 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _write_json(path: Path, obj: dict[str, Any]) -> None:
-    """Atomic write (temporary file + rename)."""
+    """Atomic write (`ks_cli.parallel.atomic_write_text`)."""
+    from ks_cli.artifacts import json_default
+    from ks_cli.parallel import atomic_write_text
+
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=1, default=_np_default) + "\n", encoding="utf-8")
-    tmp.replace(path)
-
-
-def _np_default(o: Any) -> Any:
-    if isinstance(o, np.generic):
-        return o.item()
-    raise TypeError(f"not JSON-able: {type(o).__name__}")
+    atomic_write_text(path, json.dumps(obj, indent=1, default=json_default) + "\n")
 
 
 if __name__ == "__main__":
