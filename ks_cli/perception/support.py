@@ -94,13 +94,15 @@ def _strictly_inside(uv: np.ndarray, poly: np.ndarray, margin: float) -> np.ndar
     return inside
 
 
-def _hull_candidates(uv: np.ndarray) -> np.ndarray:
+def _hull_candidates(uv: np.ndarray, poly: np.ndarray | None = None) -> np.ndarray:
     """The 2-D points (M, 2) that can be vertices of their convex hull (Akl-Toussaint): points
     strictly inside the octagon of the extreme points along u, v, u + v and u - v are dropped, so
-    that Qhull sees a few thousand points instead of the table's tens of thousands (same hull)."""
+    that Qhull sees a few thousand points instead of the table's tens of thousands (same hull).
+    ``poly``: `_octagon` of ``uv`` when the caller has it already."""
     if len(uv) < 64:
         return uv
-    poly = _octagon(uv)
+    if poly is None:
+        poly = _octagon(uv)
     if poly is None:
         return uv
     return uv[~_strictly_inside(uv, poly, 1e-9 * (float(np.abs(poly).max()) + 1.0))]
@@ -129,15 +131,15 @@ def above_table_mask(points: np.ndarray, table: Plane, planes: list[Plane], *, t
         b = np.cross(n, a)
         basis = np.stack([a, b], axis=1)
         table_uv = table_points @ basis
+        poly = _octagon(table_uv)   # the table's extreme-point octagon: hull candidates and the pre-test below
         try:
-            hull = ConvexHull(_hull_candidates(table_uv))
+            hull = ConvexHull(_hull_candidates(table_uv, poly))
         except QhullError:
             return keep
         idx = np.flatnonzero(keep)
         uv = points[idx] @ basis
         # points 1 um inside the octagon of the table's extreme points are inside its hull (the
         # octagon is): only the others are tested against every hull facet
-        poly = _octagon(table_uv) if len(table_uv) >= 3 else None
         test = np.arange(idx.size) if poly is None else np.flatnonzero(~_strictly_inside(uv, poly, 1e-6))
         eq = hull.equations  # (F, 3): normal . uv + offset <= 0 inside
         inside = np.all(uv[test] @ eq[:, :2].T + eq[:, 2] <= 1e-9, axis=1)
