@@ -130,10 +130,10 @@ def full_resolution(points: np.ndarray, p: PerceptionParams, vp: np.ndarray) -> 
 def bench_frame(name, org, params, vp, rounds, full_repeat) -> dict:
     flat = org.reshape(-1, 3)
     kw = {} if vp is None else {"viewpoint": vp}
-    perceive(org, params, **kw)
+    prev = perceive(org, params, **kw)   # warm-up (first-call costs); the steady state's first previous frame
     plain_open3d(org, params)  # warm-up (thread pools, first-call costs)
     ours, ours_flat, plain, n_plain, cpu_ours, cpu_plain = [], [], [], 0, [], []
-    steady, cpu_steady, prev = [], [], perceive(org, params, **kw)
+    steady, cpu_steady = [], []
     for _ in range(rounds):
         c0 = time.process_time()
         ours.append(perceive(org, params, **kw))  # cold: a first frame, nothing reused
