@@ -1,7 +1,7 @@
 """``ks run-task --train``: the sample pipeline through library calls (no re-entry into the CLI).
 
 ingest (`ks_cli.demos.ingest.ingest`) -> fit (`ks_cli.learning.model.fit_synergy_model`) ->
-train the classifier on the shipped cloud dataset (`ks_cli.perception.pipeline.training_samples`
+train the classifier on the shipped cloud dataset (`ks_cli.perception.evaluation.training_samples`
 + `ClusterClassifier`) -> calibrate the motor model (`ks_cli.control.motor.calibrate_motor_model`),
 each with the defaults of its ``ks`` command and written as the same artifact, reused when present and built with the same seed (otherwise rebuilt).
 """
@@ -59,8 +59,9 @@ def train_classifier(out: Path, seed: int) -> Path:
     from ks_cli.io.classifier import save_classifier
     from ks_cli.io.cloud_dataset import read_cloud_dataset
     from ks_cli.perception.classifier import ClusterClassifier
+    from ks_cli.perception.evaluation import training_samples
     from ks_cli.perception.features import FEATURE_NAMES, FEATURE_SET
-    from ks_cli.perception.pipeline import PerceptionParams, training_samples
+    from ks_cli.perception.pipeline import PerceptionParams
     from ks_cli.resources import sample_path
 
     clouds = sample_path("clouds", "train_dataset.h5")

@@ -48,9 +48,9 @@ def train_svm_cmd(
     from ks_cli.artifacts import check_output, input_record
     from ks_cli.io.classifier import save_classifier
     from ks_cli.perception.classifier import ClusterClassifier
+    from ks_cli.perception.evaluation import training_samples
     from ks_cli.perception.features import FEATURE_NAMES, FEATURE_SET, cluster_features
     from ks_cli.perception.io import read_label_folder
-    from ks_cli.perception.pipeline import training_samples
 
     check_output(out, force)
     # the dataset's clouds are in the base frame: up is +z unless given
