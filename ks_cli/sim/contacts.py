@@ -9,10 +9,6 @@ forces are read from ``efc_force`` directly and rotated in one stacked ``matmul`
 as the single ``frame.T @ f`` does: the numbers are bit-for-bit those of the per-contact call);
 pyramidal cones, whose forces must be decoded from the pyramid edges, use the per-contact call.
 
-`contacts_touching` lists the contacts of the state between a geom set and anything else, from
-plain Python lists: a world has a handful of contacts per step, so this is faster than numpy's
-per-call overhead, and it runs every control step.
-
 `surface_normals` gives the true inward normals of an object's geom at contact points (the
 monitors' friction cones).
 
@@ -20,6 +16,9 @@ monitors' friction cones).
 geom2 and the points of every contact with constraint rows) for the consumers of one control
 step (the fingertip sensors and the breakage monitor); a contact's force does not depend on
 which other contacts are computed with it, so the numbers are those of separate calls.
+`ContactState.touching` lists its contacts between a geom set and anything else, from plain
+Python lists: a world has a handful of contacts per step, so this is faster than numpy's
+per-call overhead, and it runs every control step.
 """
 
 from __future__ import annotations
@@ -31,27 +30,6 @@ import numpy as np
 
 _ELLIPTIC = 1   # mujoco.mjtCone.mjCONE_ELLIPTIC
 _COLS = np.arange(3)
-
-
-def contacts_touching(data: Any, geoms: dict[int, int]) -> list[tuple[int, int, int, int, int]]:
-    """Contacts with constraint rows that involve a geom of ``geoms`` (geom id -> slot).
-
-    Returns ``(contact index, geom1, geom2, slot of geom1 or -1, slot of geom2 or -1)`` in contact
-    order."""
-    ncon = int(data.ncon)
-    if not ncon:
-        return []
-    con = data.contact
-    pairs = con.geom[:ncon].tolist()
-    adr = con.efc_address[:ncon].tolist()
-    out = []
-    for i, ((g1, g2), a) in enumerate(zip(pairs, adr)):
-        if a < 0:
-            continue
-        k1, k2 = geoms.get(g1, -1), geoms.get(g2, -1)
-        if k1 >= 0 or k2 >= 0:
-            out.append((i, g1, g2, k1, k2))
-    return out
 
 
 @dataclass(frozen=True)
@@ -71,7 +49,8 @@ class ContactState:
     row: dict[int, int]
 
     def touching(self, geoms: dict[int, int]) -> list[tuple[int, int, int, int, int]]:
-        """`contacts_touching` of this state: ``(contact index, geom1, geom2, slot1, slot2)``."""
+        """The contacts with a geom of ``geoms`` (geom id -> slot): ``(contact index, geom1, geom2,
+        slot of geom1 or -1, slot of geom2 or -1)`` in contact order."""
         out = []
         for i, (g1, g2) in zip(self.index, self.pairs):
             k1, k2 = geoms.get(g1, -1), geoms.get(g2, -1)

@@ -58,18 +58,16 @@ def object_contact_forces(model: Any, data: Any, geoms: np.ndarray, contacts: An
     object receives from it. ``contacts``: the state's `ks_cli.sim.contacts.active_contacts`
     when the caller has them.
     """
-    from ks_cli.sim.contacts import contact_forces, contacts_touching
+    from ks_cli.sim.contacts import active_contacts
 
     out: dict[int, np.ndarray] = {}
+    if contacts is None:
+        contacts = active_contacts(model, data)
     slots = {int(g): 0 for g in np.asarray(geoms).tolist()}
-    hits = [h for h in (contacts_touching(data, slots) if contacts is None else contacts.touching(slots))
-            if (h[3] >= 0) != (h[4] >= 0)]   # the object against another geom, not itself
+    hits = [h for h in contacts.touching(slots) if (h[3] >= 0) != (h[4] >= 0)]   # the object against another geom
     if not hits:
         return out
-    if contacts is None:
-        _, f_on_geom2, _ = contact_forces(model, data, [h[0] for h in hits])
-    else:
-        f_on_geom2 = contacts.force[[contacts.row[h[0]] for h in hits]]
+    f_on_geom2 = contacts.force[[contacts.row[h[0]] for h in hits]]
     for (_, g1, g2, _, k2), f2 in zip(hits, f_on_geom2):
         if k2 >= 0:
             other, f = int(g1), f2

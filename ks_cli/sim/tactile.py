@@ -30,7 +30,7 @@ import numpy as np
 from ks_cli.config import HandConfig
 from ks_cli.control.fast_numpy import einsum
 from ks_cli.errors import KsError
-from ks_cli.sim.contacts import ContactState, contact_forces, contacts_touching
+from ks_cli.sim.contacts import ContactState, active_contacts
 
 
 def pad_contact_forces(model: Any, data: Any, pad_geoms: np.ndarray, contacts: ContactState | None = None, *,
@@ -57,16 +57,14 @@ def pad_contact_forces(model: Any, data: Any, pad_geoms: np.ndarray, contacts: C
     P = pad_geoms.size
     if slots is None:
         slots = {int(g): k for k, g in enumerate(pad_geoms.tolist())}
-    hits = contacts_touching(data, slots) if contacts is None else contacts.touching(slots)
+    if contacts is None:
+        contacts = active_contacts(model, data)
+    hits = contacts.touching(slots)
     point = data.geom_xpos[pad_geoms]   # a copy (fancy index)
     if not hits:
         return np.zeros((P, 3)), point, np.zeros(P, dtype=int)
-    if contacts is None:
-        index, f_on_geom2, normal = contact_forces(model, data, [h[0] for h in hits])
-        pos = data.contact.pos[index].tolist()
-    else:
-        rows = [contacts.row[h[0]] for h in hits]
-        f_on_geom2, normal, pos = contacts.force[rows], contacts.normal[rows], contacts.pos[rows].tolist()
+    rows = [contacts.row[h[0]] for h in hits]
+    f_on_geom2, normal, pos = contacts.force[rows], contacts.normal[rows], contacts.pos[rows].tolist()
     # sums in Python floats over the few pad contacts, in contact order (the same IEEE operations
     # as numpy's element-wise ones, without their per-call cost)
     fsum = [[0.0, 0.0, 0.0] for _ in range(P)]
