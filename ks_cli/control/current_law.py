@@ -115,13 +115,13 @@ class CurrentLaw:
         f_des = np.asarray(f_desired, dtype=float)
         self.force_error_ = f_des - sensed
         touching = sensed > self.contact_threshold
-        if touching[0] and touching[1:].any():       # anti-windup: integrate only while the pinch holds
-            grip_err = float(self.grip_weights @ f_des - self.grip_weights @ sensed)
-            self.grip_correction = float(min(max(self.grip_correction + self.ki * grip_err * dt, -2.0), 2.0))
         target = float(self.grip_weights @ f_des)
+        if touching[0] and touching[1:].any():       # anti-windup: integrate only while the pinch holds
+            grip_err = float(target - self.grip_weights @ sensed)
+            self.grip_correction = float(min(max(self.grip_correction + self.ki * grip_err * dt, -2.0), 2.0))
         share = f_des / target if target > 1e-9 else np.zeros_like(f_des)
         self.correction = self.grip_correction * share
-        f_cmd = np.maximum(np.asarray(f_desired, dtype=float) + self.correction, 0.0)
+        f_cmd = np.maximum(f_des + self.correction, 0.0)
         readings = np.zeros((5, 3))
         readings[self.grasp_idx, 0] = f_cmd                 # pad frame: [normal, t1, t2]
         th = np.minimum(np.maximum(np.asarray(theta, dtype=float), self.hand.lower), self.hand.upper)   # np.clip's numbers
