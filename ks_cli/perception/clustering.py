@@ -70,8 +70,15 @@ def euclidean_clusters(
 def rank_clusters(comp: np.ndarray, min_size: int = 1, max_size: int | None = None) -> np.ndarray:
     """Renumber component ids (N,) as cluster labels 0, 1, ... by decreasing size (ties by lowest
     point index); components with fewer than ``min_size`` or more than ``max_size`` points get -1."""
+    comp = np.asarray(comp)
     n = len(comp)
-    _, comp, sizes = np.unique(comp, return_inverse=True, return_counts=True)
+    if n and comp.dtype.kind in "iu" and comp.min() >= 0 and comp.max() < 4 * n + 1024:
+        counts = np.bincount(comp)   # small non-negative ids: np.unique's inverse and counts without a sort
+        present = counts > 0
+        comp, sizes = (np.cumsum(present) - 1)[comp], counts[present]
+    else:
+        _, comp, sizes = np.unique(comp, return_inverse=True, return_counts=True)
+        comp = comp.ravel()
     valid = sizes >= max(1, int(min_size))
     if max_size is not None and max_size > 0:
         valid &= sizes <= int(max_size)

@@ -32,6 +32,7 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse.csgraph import connected_components
 
+from ks_cli.perception.clustering import rank_clusters
 from ks_cli.perception.order_stats import percentile
 
 # the 13 "forward" offsets of the 26-neighbourhood (each undirected link once)
@@ -219,18 +220,8 @@ def split_clusters(
     seg = _merge_small(seg, cnt, ei, ej, int(min_size))
     if table is not None:
         seg = _merge_contained(seg, inv, pts, ei, ej, np.asarray(table, dtype=float), float(cell))
-    point_seg = seg[inv]
     # renumber by decreasing size, ties by lowest point index; drop pieces still too small
-    counts = np.bincount(point_seg)
-    present = counts > 0
-    point_seg = (np.cumsum(present) - 1)[point_seg]  # np.unique's inverse, without a sort
-    sizes = counts[present]
-    first = np.full(sizes.size, len(point_seg), dtype=np.int64)
-    np.minimum.at(first, point_seg, np.arange(len(point_seg)))
-    ranked = [c for c in np.lexsort((first, -sizes)) if sizes[c] >= max(1, min_size)]
-    new = np.full(sizes.size, -1, dtype=np.int64)
-    new[ranked] = np.arange(len(ranked))
-    out[sel] = new[point_seg]
+    out[sel] = rank_clusters(seg[inv], min_size)
     return out
 
 
@@ -362,12 +353,5 @@ def split_clusters_two_grids(points: np.ndarray, labels: np.ndarray, viewpoint: 
                 nxt += 1
     # renumber by decreasing size, ties by lowest point index
     sel = out >= 0
-    _, r, sizes = np.unique(out[sel], return_inverse=True, return_counts=True)
-    r = r.ravel()
-    first = np.full(sizes.size, r.size, dtype=np.int64)
-    np.minimum.at(first, r, np.arange(r.size))
-    order = np.lexsort((first, -sizes))
-    rank = np.empty(sizes.size, dtype=np.int64)
-    rank[order] = np.arange(sizes.size)
-    out[sel] = rank[r]
+    out[sel] = rank_clusters(out[sel])
     return out
