@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ks_cli.control.fast_numpy import einsum, solve
+from ks_cli.control.fast_numpy import clip, einsum, solve
 
 
 @pytest.mark.parametrize("m", [3, 6])
@@ -43,3 +43,12 @@ def test_einsum_is_np_einsum_bit_for_bit(spec, shapes):
         # a Fortran-ordered operand (an integer-array column gather) too
         f = np.asfortranarray(ops[1])
         assert np.array_equal(einsum(spec, ops[0], f), np.einsum(spec, ops[0], f))
+
+
+def test_clip_is_np_clip():
+    rng = np.random.default_rng(2)
+    x, lo = rng.normal(size=(200, 7)), rng.normal(size=7) - 1.0
+    hi = lo + rng.uniform(0.0, 2.0, size=7)
+    assert np.array_equal(clip(x, lo, hi), np.clip(x, lo, hi))
+    assert np.array_equal(clip(x, -0.5, 0.5), np.clip(x, -0.5, 0.5))
+    assert clip(np.array([3.0, -3.0, 0.25]), -1.0, 1.0).tolist() == [1.0, -1.0, 0.25]

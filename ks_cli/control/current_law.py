@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from ks_cli.config import HandConfig
+from ks_cli.control.fast_numpy import clip
 from ks_cli.control.kinematics import fingertip_frames_jacobian, hand_geometry
 from ks_cli.control.motor import (
     MotorParams,
@@ -124,7 +125,7 @@ class CurrentLaw:
         f_cmd = np.maximum(f_des + self.correction, 0.0)
         readings = np.zeros((5, 3))
         readings[self.grasp_idx, 0] = f_cmd                 # pad frame: [normal, t1, t2]
-        th = np.minimum(np.maximum(np.asarray(theta, dtype=float), self.hand.lower), self.hand.upper)   # np.clip's numbers
+        th = clip(np.asarray(theta, dtype=float), self.hand.lower, self.hand.upper)
         tips, jac = fingertip_frames_jacobian(self.hand, th, self._geom)   # one pass over the finger chains
         self.analytic_ = currents_from_forces(self.hand, th, readings_to_palm(self.hand, th, readings, frames=tips),
                                               self.params, jacobian=jac)
@@ -140,4 +141,4 @@ class CurrentLaw:
         # from rolling around the object while the forces squeeze it
         out[self.force_joints] = from_force[self.force_joints] + self.impedance * out[self.force_joints]
         lim = self.params.current_limit
-        return np.minimum(np.maximum(out, -lim), lim)   # np.clip's numbers
+        return clip(out, -lim, lim)

@@ -31,6 +31,12 @@ except (ImportError, AttributeError):  # pragma: no cover - another numpy layout
     _c_einsum = np.einsum
     _solve1 = None
 
+def clip(x: np.ndarray, lo: np.ndarray | float, hi: np.ndarray | float) -> np.ndarray:
+    """``np.clip(x, lo, hi)``'s numbers (``minimum(maximum(x, lo), hi)``, what it computes for
+    ``lo <= hi``) without its per-call dispatch."""
+    return np.minimum(np.maximum(x, lo), hi)
+
+
 def einsum(subscripts: str, *operands: np.ndarray) -> np.ndarray:
     """``np.einsum(subscripts, *operands)`` (no ``optimize``, no ``out``): the same numbers."""
     return _c_einsum(subscripts, *operands)

@@ -38,6 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ks_cli.control.fast_numpy import clip
 from ks_cli.control.kinematics import FINGERS
 from ks_cli.errors import KsError
 
@@ -96,8 +97,7 @@ class GraspMapping:
 
 def posture(e: np.ndarray, E: np.ndarray, theta0: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
     """Joint angles ``clip(theta_0 + E e, lower, upper)`` (rad), shape (J,)."""
-    # np.minimum(np.maximum(.)) is np.clip's arithmetic without its per-call dispatch (a control-step path)
-    return np.minimum(np.maximum(np.asarray(theta0) + np.asarray(E) @ np.asarray(e, dtype=float), lower), upper)
+    return clip(np.asarray(theta0) + np.asarray(E) @ np.asarray(e, dtype=float), lower, upper)   # a control-step path
 
 
 def _finger_index(fingers: tuple[str, ...]) -> tuple[int, list[int]]:

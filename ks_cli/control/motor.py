@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from ks_cli.config import HandConfig
-from ks_cli.control.fast_numpy import einsum
+from ks_cli.control.fast_numpy import clip, einsum
 from ks_cli.control.kinematics import fingertip_frames, fingertip_jacobian, hand_geometry
 from ks_cli.errors import KsError
 
@@ -151,7 +151,7 @@ def position_loop_currents(theta_ref: np.ndarray, theta: np.ndarray, theta_dot: 
     """
     tau = kp * (np.asarray(theta_ref, dtype=float) - np.asarray(theta, dtype=float)) - kv * np.asarray(theta_dot, dtype=float)
     lim = params.current_limit
-    return np.minimum(np.maximum(tau / params.torque_per_amp, -lim), lim)   # np.clip's numbers
+    return clip(tau / params.torque_per_amp, -lim, lim)
 
 
 def finger_actuators(hand: HandConfig) -> list[np.ndarray]:

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from ks_cli.config import HandConfig
+from ks_cli.control.fast_numpy import clip
 from ks_cli.errors import KsError
 from ks_cli.sim.mjcf import MjcfFragment, compile_mjcf
 from ks_cli.sim.robot import RobotLayout, hand_fragment, robot_fragment, robot_layout
@@ -182,7 +183,7 @@ class RobotHandles:
         cur = np.asarray(current, dtype=float)
         if cur.shape != self.hand_act.shape or not np.isfinite(cur).all():
             raise ValueError(f"expected {self.hand_act.size} finite currents, got {cur.shape}")
-        applied = np.minimum(np.maximum(cur, -self.hand_current_max), self.hand_current_max)   # np.clip's numbers
+        applied = clip(cur, -self.hand_current_max, self.hand_current_max)
         data.ctrl[self.hand_act] = applied
         return applied
 

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from ks_cli.config import HandConfig
-from ks_cli.control.fast_numpy import einsum
+from ks_cli.control.fast_numpy import clip, einsum
 from ks_cli.errors import KsError
 from ks_cli.sim.contacts import ContactState, active_contacts
 
@@ -207,7 +207,7 @@ class TactileArray:
                 else:
                     break
             noisy = value + (self._rng.normal(0.0, self.noise_std_n, value.shape) if self.noise_std_n > 0 else 0.0)
-            self.reading = np.minimum(np.maximum(noisy, -self.range_n), self.range_n)   # np.clip's numbers
+            self.reading = clip(noisy, -self.range_n, self.range_n)
             self.sample_time = t
             period = 1.0 / self.rate_hz
             self._next = self._next + period if math.isfinite(self._next) and self._next + period > t else t + period
