@@ -59,6 +59,20 @@ def cross3(a, b) -> np.ndarray:
     return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]], dtype=float)
 
 
+def hull_2d(uv: np.ndarray) -> np.ndarray:
+    """Counter-clockwise convex hull vertices of 2-D points (M, 2) (Qhull on the few points that
+    can be its vertices: the same hull); the points themselves when Qhull cannot build one."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    from ks_cli.perception.support import _hull_candidates
+
+    try:
+        cand = _hull_candidates(uv)
+        return cand[ConvexHull(cand).vertices]
+    except (QhullError, ValueError):
+        return uv
+
+
 def min_area_rectangle(uv: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     """Minimum-area rectangle around 2-D points (M, 2) (rotating calipers on the convex hull).
 
@@ -66,16 +80,8 @@ def min_area_rectangle(uv: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     -------
     centre : (2,); sides : (2,) with sides[0] >= sides[1]; angle : rad, direction of the long side.
     """
-    from scipy.spatial import ConvexHull, QhullError
-
-    from ks_cli.perception.support import _hull_candidates
-
     uv = np.asarray(uv, dtype=float)
-    try:
-        cand = _hull_candidates(uv)  # the same hull from the few points that can be its vertices
-        hull = cand[ConvexHull(cand).vertices]
-    except (QhullError, ValueError):
-        hull = uv
+    hull = hull_2d(uv)
     if len(hull) < 3:
         c = uv.mean(axis=0)
         d = uv.max(axis=0) - uv.min(axis=0)

@@ -12,20 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ks_cli.perception.features import min_area_rectangle
-
-
-def _hull(uv: np.ndarray) -> np.ndarray:
-    """Counter-clockwise convex hull vertices of 2-D points, as `features.min_area_rectangle` takes them."""
-    from scipy.spatial import ConvexHull, QhullError
-
-    from ks_cli.perception.support import _hull_candidates
-
-    try:
-        cand = _hull_candidates(uv)
-        return cand[ConvexHull(cand).vertices]
-    except (QhullError, ValueError):
-        return uv
+from ks_cli.perception.features import hull_2d, min_area_rectangle
 
 
 def min_area_rectangles(uvs: list[np.ndarray]) -> list[tuple[np.ndarray, np.ndarray, float]]:
@@ -33,7 +20,7 @@ def min_area_rectangles(uvs: list[np.ndarray]) -> list[tuple[np.ndarray, np.ndar
     [-pi/2, pi/2)) of each 2-D point set (M_k, 2) of ``uvs``, the calipers batched over the sets."""
     uvs = [np.asarray(uv, dtype=float) for uv in uvs]
     out: list[tuple[np.ndarray, np.ndarray, float] | None] = [None] * len(uvs)
-    hulls = [_hull(uv) for uv in uvs]
+    hulls = [hull_2d(uv) for uv in uvs]
     batch = [k for k, h in enumerate(hulls) if len(h) >= 3]
     for k in set(range(len(uvs))) - set(batch):  # fewer than 3 hull points: the axis-aligned box
         out[k] = min_area_rectangle(uvs[k])
