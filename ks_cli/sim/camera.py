@@ -112,8 +112,10 @@ class DepthCamera:
             datas.append(c)
         W = self.intrinsics.width
         cuts = [(self.intrinsics.height * j // k) * W for j in range(k + 1)]
-        with ThreadPoolExecutor(max_workers=k) as pool:
-            for f in [pool.submit(cast, d, a, b) for d, a, b in zip(datas, cuts[:-1], cuts[1:])]:
+        with ThreadPoolExecutor(max_workers=k - 1) as pool:   # the calling thread casts the first block
+            futures = [pool.submit(cast, d, a, b) for d, a, b in zip(datas[1:], cuts[1:-1], cuts[2:])]
+            cast(datas[0], cuts[0], cuts[1])
+            for f in futures:
                 f.result()
 
     def _corrupt(self, z: np.ndarray, gid: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
