@@ -56,6 +56,11 @@ class PerceptionResult:
     cloud : (M, 3) the cropped, down-sampled cloud in the base frame; cluster_labels : (M,) cluster
         of each point of ``cloud`` (-1: not an object).
     n_input_points, n_dropped_invalid, n_cropped : counts; timings : seconds per stage; warnings.
+
+    For an organised cloud perceived with a stride > 1 the result keeps a reference to the input
+    array (not a copy, which would cost the frame time): ``point_labels()`` and
+    ``n_dropped_invalid`` read it on first request. A camera loop that refills one buffer must read
+    them before the next frame overwrites it, or pass a copy.
     """
 
     planes: list[Plane]
