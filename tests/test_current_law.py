@@ -84,3 +84,34 @@ def test_network_forward_pass_equals_predict():
     net = ForceToCurrentMLP(hidden_layer_sizes=(8,), max_iter=50).fit(X, y)
     law = CurrentLaw(hand, motor_params(hand), np.array([0, 1, 2]), kp=2.0, kv=0.02, network=net)
     np.testing.assert_allclose(law.network_currents(X[:1]), net.predict(X[:1])[0], atol=1e-12)
+
+
+def test_analytic_check_beside_the_network_is_sampled_and_leaves_the_command_unchanged():
+    """With a network the analytic currents are a check: computed on every ``check_every``-th
+    force step (``checked_``), equal to the fallback's numbers then, and the commanded currents
+    do not depend on the sampling."""
+    hand = load_hand()
+    params = motor_params(hand)
+    rng = np.random.default_rng(1)
+    R = rng.normal(size=(80, 5, 3))
+    T = rng.uniform(hand.lower, hand.upper, size=(80, hand.n_joints))
+    X = calibration_features(R, T)
+    net = ForceToCurrentMLP(hidden_layer_sizes=(8,), max_iter=50).fit(X, X[:, :hand.n_joints] * 0.1)
+    theta = np.clip(hand.nominal, hand.lower, hand.upper)
+    f = np.array([2.0, 1.0, 1.0])
+    every = CurrentLaw(hand, params, np.array([0, 1, 2]), kp=2.0, kv=0.02, network=net, check_every=1)
+    sampled = CurrentLaw(hand, params, np.array([0, 1, 2]), kp=2.0, kv=0.02, network=net, check_every=3)
+    fallback = CurrentLaw(hand, params, np.array([0, 1, 2]), kp=2.0, kv=0.02)
+    flags = []
+    for k in range(7):
+        th = theta + 0.01 * k
+        a = every.force(f, 0.9 * f, th, th, np.zeros(hand.n_joints), 0.002)
+        b = sampled.force(f, 0.9 * f, th, th, np.zeros(hand.n_joints), 0.002)
+        fallback.force(f, 0.9 * f, th, th, np.zeros(hand.n_joints), 0.002)
+        np.testing.assert_array_equal(a, b)
+        flags.append(sampled.checked_)
+        assert every.checked_ and fallback.checked_
+        np.testing.assert_allclose(every.analytic_, fallback.analytic_, atol=1e-12)
+        if sampled.checked_:
+            np.testing.assert_array_equal(sampled.analytic_, every.analytic_)
+    assert flags == [True, False, False, True, False, False, True]

@@ -7,7 +7,9 @@
   its share) become currents through the calibrated force-to-current network
   (`ks_cli.control.motor.ForceToCurrentMLP`, the paper's Fig. 2c), inside the loop at the control
   rate. The analytic ``I = (J_h^T f) / (n K_m)`` (`currents_from_forces`) is the fallback
-  without a network and the check beside it (`analytic_`). The network's error enters the loop:
+  without a network and the check beside it (`analytic_`): with a network the check runs on
+  every ``check_every``-th force step (``checked_`` tells whether this step's ``analytic_`` is
+  fresh); it does not enter the command, so sampling it leaves the control unchanged. The network's error enters the loop:
   the commanded forces are the desired ones plus an integral of the sensed *grip* force error
   (Eq. 11 regulates the internal, squeezing force), distributed over the pads as the desired
   forces are (thumb 1, each touching opposing pad 1/k). Integrating each pad's own error
@@ -47,7 +49,8 @@ class CurrentLaw:
 
     def __init__(self, hand: HandConfig, params: MotorParams, grasp_idx: np.ndarray, *, kp: float, kv: float,
                  network: Any = None, integral_gain: float = 2.0, impedance: float = 0.5,
-                 contact_threshold: float = 0.15, grip_weights: np.ndarray | None = None) -> None:
+                 contact_threshold: float = 0.15, grip_weights: np.ndarray | None = None,
+                 check_every: int = 10) -> None:
         self.hand, self.params, self.kp, self.kv, self.network = hand, params, float(kp), float(kv), network
         self.grasp_idx = np.asarray(grasp_idx, dtype=int)
         acts = finger_actuators(hand)
@@ -62,6 +65,9 @@ class CurrentLaw:
         self.analytic_ = np.zeros(hand.n_joints)
         self.network_ = np.zeros(hand.n_joints)
         self.force_error_ = np.zeros(len(self.grasp_idx))
+        self.check_every = max(int(check_every), 1)
+        self.checked_ = False
+        self._n_force = 0
         self.source = "network" if network is not None else "analytic"
         self._geom = hand_geometry(hand)
         self._layers = None
@@ -126,9 +132,12 @@ class CurrentLaw:
         readings = np.zeros((5, 3))
         readings[self.grasp_idx, 0] = f_cmd                 # pad frame: [normal, t1, t2]
         th = clip(np.asarray(theta, dtype=float), self.hand.lower, self.hand.upper)
-        tips, jac = fingertip_frames_jacobian(self.hand, th, self._geom)   # one pass over the finger chains
-        self.analytic_ = currents_from_forces(self.hand, th, readings_to_palm(self.hand, th, readings, frames=tips),
-                                              self.params, jacobian=jac)
+        self.checked_ = self.network is None or self._n_force % self.check_every == 0
+        self._n_force += 1
+        if self.checked_:   # the fallback, or the check beside the network (module docstring)
+            tips, jac = fingertip_frames_jacobian(self.hand, th, self._geom)   # one pass over the finger chains
+            self.analytic_ = currents_from_forces(self.hand, th, readings_to_palm(self.hand, th, readings, frames=tips),
+                                                  self.params, jacobian=jac)
         if self.network is not None:
             # calibration_features(readings, th)'s row, stacked without its checks (a control-step path)
             self.network_ = self.network_currents(np.concatenate((readings.reshape(15), th)))

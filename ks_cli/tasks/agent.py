@@ -219,7 +219,7 @@ class Agent(GraspPlanning, EpisodeRecording):
                 surface = self._contact_posture[0] + (surface - self._contact_posture[1])
                 current = law.force(f_des, self.contact[:, 0], surface, obs.hand_q, obs.hand_qdot, env.dt)
                 self._force_err.append(law.force_error_.copy())
-                if law.network is not None:
+                if law.network is not None and law.checked_:
                     self._net_vs_analytic.append(law.network_[law.force_joints] - law.analytic_[law.force_joints])
             else:
                 self._contact_posture = None
