@@ -83,6 +83,7 @@ class PerceptionParams:
     split_cell: float = 0.01
     concavity_tolerance_deg: float = 10.0
     smoothness_deg: float = 13.0
+    split_tile: int = 4
     stride: int = 2
     seed: int = 0
 

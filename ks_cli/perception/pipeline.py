@@ -21,6 +21,7 @@ from ks_cli.perception.classifier import UNLABELLED, ClusterClassifier
 from ks_cli.perception.clustering import euclidean_clusters
 from ks_cli.perception.features import FEATURE_NAMES, FEATURE_SET, cluster_features
 from ks_cli.perception.grid_clustering import organised_clusters
+from ks_cli.perception.grid_splitting import split_organised
 from ks_cli.perception.params import OBJECT_RULES, PerceptionParams
 from ks_cli.perception.pose import estimate_poses
 from ks_cli.perception.result import PerceivedObject, PerceptionResult
@@ -206,16 +207,22 @@ def perceive(
     timings["filter"] = time.perf_counter() - t
 
     t = time.perf_counter()
+    pixel_node = None
     if grid is not None:  # organised: components over the pixel grid + Eq. 5's merge between them
-        lab = organised_clusters(cloud[idx], _pixel_nodes(grid, int(params.stride), input_index, cell_of, idx,
-                                                          len(cloud)),
-                                 params.cluster_tolerance, params.min_cluster_size, params.max_cluster_size)
+        pixel_node = _pixel_nodes(grid, int(params.stride), input_index, cell_of, idx, len(cloud))
+        lab = organised_clusters(cloud[idx], pixel_node, params.cluster_tolerance, params.min_cluster_size,
+                                 params.max_cluster_size)
     else:
         lab = euclidean_clusters(cloud[idx], params.cluster_tolerance, params.min_cluster_size,
                                  params.max_cluster_size)
     timings["cluster"] = time.perf_counter() - t
     t = time.perf_counter()
-    if params.split and lab.size:
+    if params.split and lab.size and pixel_node is not None and params.split_tile > 0:
+        lab = split_organised(cloud[idx], lab, pixel_node, vp, tile=params.split_tile / int(params.stride),
+                              concavity_tolerance_deg=params.concavity_tolerance_deg,
+                              smoothness_deg=params.smoothness_deg, min_size=params.min_cluster_size,
+                              table=table.coefficients, margin=params.split_cell)
+    elif params.split and lab.size:
         lab = split_clusters_two_grids(cloud[idx], lab, vp, cell=params.split_cell,
                              concavity_tolerance_deg=params.concavity_tolerance_deg,
                              smoothness_deg=params.smoothness_deg,

@@ -164,11 +164,6 @@ def split_clusters(
     inv, cijk, _, dims, ukey = _cells(pts, lab, float(cell), None if grid_shift is None else
                                       np.asarray(grid_shift, dtype=np.float64)[sel])
     C = ukey.size
-    # cell moments: count, sums, second moments
-    cnt = np.bincount(inv, minlength=C).astype(np.float64)
-    s = np.stack([np.bincount(inv, pts[:, k], minlength=C) for k in range(3)], axis=1)
-    pairs = [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)]  # the order smallest_eigenvectors takes
-    ss = np.stack([np.bincount(inv, pts[:, a] * pts[:, b], minlength=C) for a, b in pairs], axis=1)
     # neighbour links between occupied cells of the same cluster (the cluster is part of the key)
     rows, cols = [], []
     for off in _OFFSETS:
@@ -178,6 +173,28 @@ def split_clusters(
         rows.append(hit)
         cols.append(pos[hit])
     ei, ej = np.concatenate(rows), np.concatenate(cols)
+    seg = lccp_segments(pts, inv, C, ei, ej, viewpoint, concavity_tolerance_deg=concavity_tolerance_deg,
+                        smoothness_deg=smoothness_deg, convex_fraction=convex_fraction, min_size=min_size,
+                        table=table, margin=float(cell))
+    # renumber by decreasing size, ties by lowest point index; drop pieces still too small
+    out[sel] = rank_clusters(seg[inv], min_size)
+    return out
+
+
+def lccp_segments(pts: np.ndarray, inv: np.ndarray, C: int, ei: np.ndarray, ej: np.ndarray, viewpoint: np.ndarray,
+                  *, concavity_tolerance_deg: float, smoothness_deg: float, convex_fraction: float, min_size: int,
+                  table: np.ndarray | None, margin: float) -> np.ndarray:
+    """The segment (C,) of each of C patches: LCCP's link rule, smooth facets and their convexity
+    merge, `_merge_small` and `_merge_contained` (module docstring). ``inv`` (M,) is the patch of
+    each point of ``pts``; ``ei, ej`` the undirected neighbour links between patches (each once,
+    never between two clusters); ``margin`` m grows the footprints of `_merge_contained`. The
+    patches may come from any grid: the cells of `split_clusters` or the image tiles of
+    `grid_splitting.split_organised`."""
+    # cell moments: count, sums, second moments
+    cnt = np.bincount(inv, minlength=C).astype(np.float64)
+    s = np.stack([np.bincount(inv, pts[:, k], minlength=C) for k in range(3)], axis=1)
+    pairs = [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)]  # the order smallest_eigenvectors takes
+    ss = np.stack([np.bincount(inv, pts[:, a] * pts[:, b], minlength=C) for a, b in pairs], axis=1)
     # normals from the moments of each cell and its neighbours: one sparse product of the
     # symmetric adjacency (with the diagonal) and the (C, 10) moment table
     diag = np.arange(C)
@@ -219,10 +236,8 @@ def split_clusters(
     seg = _components(F, upair[join] // F, upair[join] % F)[facet]
     seg = _merge_small(seg, cnt, ei, ej, int(min_size))
     if table is not None:
-        seg = _merge_contained(seg, inv, pts, ei, ej, np.asarray(table, dtype=float), float(cell))
-    # renumber by decreasing size, ties by lowest point index; drop pieces still too small
-    out[sel] = rank_clusters(seg[inv], min_size)
-    return out
+        seg = _merge_contained(seg, inv, pts, ei, ej, np.asarray(table, dtype=float), margin)
+    return seg
 
 
 def _merge_small(seg: np.ndarray, cnt: np.ndarray, ei: np.ndarray, ej: np.ndarray, min_size: int,
@@ -329,8 +344,14 @@ def split_clusters_two_grids(points: np.ndarray, labels: np.ndarray, viewpoint: 
     both = split_clusters(np.concatenate([points, points]),
                           np.concatenate([labels, np.where(labels >= 0, labels + n_lab, -1)]), viewpoint,
                           cell=cell, grid_shift=np.r_[np.zeros(m), np.full(m, 0.5 * cell)], **kw)
-    l1, l2 = both[:m], both[m:]
-    min_size = int(kw.get("min_size", 15))
+    return combine_grids(both[:m], both[m:], int(kw.get("min_size", 15)), min_part)
+
+
+def combine_grids(l1: np.ndarray, l2: np.ndarray, min_size: int, min_part: float = 0.1) -> np.ndarray:
+    """The segmentation ``l1`` of one patch grid cut further where a second grid's segmentation
+    ``l2`` of the same points separates a piece into substantial parts (each >= ``min_part`` of
+    the piece and >= ``min_size`` points; the rest of the piece joins its largest part), renumbered
+    by decreasing size (ties by lowest point index)."""
     out = l1.copy()
     ok = np.flatnonzero(l1 >= 0)
     if ok.size == 0:

@@ -1,0 +1,132 @@
+"""Splitting touching and stacked objects on the pixel grid of an organised cloud (LCCP-style).
+
+The local-convexity segmentation of `splitting.split_clusters` (LCCP, Stein et al. 2014) with
+the patches taken from the image instead of a 3-D cell grid, as organised-cloud segmentation
+does (Trevor et al. 2013, PCL's ``OrganizedMultiPlaneSegmentation`` /
+``OrganizedConnectedComponentSegmentation``: neighbourhoods from the pixel grid):
+
+* a patch is the set of points of one Euclidean cluster (Eq. 5) whose pixel falls into one
+  ``tile`` x ``tile`` square of the image; a point (a voxel node of the pipeline) belongs to the
+  tile of its first pixel in raster order. Clusters are part of the patch key, so a tile on the
+  boundary of two clusters holds one patch per cluster, and a patch never mixes clusters;
+* two patches are neighbours when their tiles are 8-neighbours in the tile grid and they belong
+  to the same cluster: four key offsets on the sorted patch keys (no k-d tree, no 3-D grid);
+* moments by ``np.bincount``, normals as the smallest principal axis of each patch with its
+  neighbours (closed form, `splitting.smallest_eigenvectors`), then LCCP's link rule, smooth
+  facets and their convexity merge, `_merge_small` and `_merge_contained`
+  (`splitting.lccp_segments`), unchanged;
+* two tile grids offset by half a tile, combined as in `splitting.split_clusters_two_grids`
+  (a crease that one grid's tiles straddle is resolved by the other).
+
+Every cut stays inside one Euclidean cluster. The unorganised (N, 3) path keeps the 3-D cells.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ks_cli.perception.clustering import rank_clusters
+from ks_cli.perception.splitting import combine_grids, lccp_segments
+
+# right, down-left, down, down-right: each undirected 8-neighbour tile link once
+_TILE_OFFSETS = ((0, 1), (1, -1), (1, 0), (1, 1))
+
+
+def node_pixels(pixel_node: np.ndarray, n: int) -> np.ndarray:
+    """(n,) flat pixel index of each node's first pixel in raster order (-1: a node without pixel)."""
+    flat = np.asarray(pixel_node, dtype=np.int64).reshape(-1)
+    pos = np.flatnonzero(flat >= 0)
+    out = np.full(n, -1, dtype=np.int64)
+    out[flat[pos][::-1]] = pos[::-1]  # of repeated indices the last write wins: the first pixel
+    return out
+
+
+def tile_patches(layer: np.ndarray, tile_row: np.ndarray, tile_col: np.ndarray) -> tuple[np.ndarray, np.ndarray,
+                                                                                         np.ndarray, int]:
+    """Patches of points given each point's layer (cluster) and tile, and their neighbour links.
+
+    Returns (patch of each point (M,), link ends ei, ej, number of patches C): patches are
+    numbered in the order of (layer, tile row, tile column); two patches are linked when they
+    share the layer and their tiles are 8-neighbours, each undirected link once (ei < ej)."""
+    layer, tr, tc = (np.asarray(a, dtype=np.int64) for a in (layer, tile_row, tile_col))
+    rows, cols = int(tr.max()) + 2, int(tc.max()) + 3  # a free row below, a free column each side
+    key = (layer * rows + tr) * cols + (tc + 1)
+    order = np.argsort(key)
+    sk = key[order]
+    start = np.r_[True, sk[1:] != sk[:-1]]
+    ukey = sk[start]
+    inv = np.empty(key.size, dtype=np.int64)
+    inv[order] = np.cumsum(start) - 1
+    C = ukey.size
+    ei, ej = [], []
+    for dr, dc in _TILE_OFFSETS:
+        nk = ukey + (dr * cols + dc)
+        pos = np.minimum(np.searchsorted(ukey, nk), C - 1)
+        hit = np.flatnonzero(ukey[pos] == nk)
+        ei.append(hit)
+        ej.append(pos[hit])
+    return inv, np.concatenate(ei), np.concatenate(ej), C
+
+
+def split_organised(
+    points: np.ndarray,
+    labels: np.ndarray,
+    pixel_node: np.ndarray,
+    viewpoint: np.ndarray,
+    *,
+    tile: float = 2.0,
+    concavity_tolerance_deg: float = 10.0,
+    smoothness_deg: float = 15.0,
+    convex_fraction: float = 0.5,
+    min_size: int = 15,
+    table: np.ndarray | None = None,
+    margin: float = 0.01,
+    two_grids: bool = True,
+    min_part: float = 0.1,
+) -> np.ndarray:
+    """Split each Euclidean cluster of an organised cloud at concave creases (module docstring).
+
+    Parameters
+    ----------
+    points : (M, 3) m, the clustered points (nodes).
+    labels : (M,) cluster of each point (>= 0; -1 points are ignored and stay -1).
+    pixel_node : (H, W) int, the node each pixel of the (decimated) image belongs to, -1 for none.
+    viewpoint : (3,) sensor position (normals are turned toward it).
+    tile : pixels of ``pixel_node``'s grid per patch side (>= 1; need not be whole).
+    concavity_tolerance_deg, smoothness_deg, convex_fraction, min_size, table : as in
+        `splitting.split_clusters`.
+    margin : m, the footprint margin of `_merge_contained`.
+    two_grids : also segment on the tile grid moved by half a tile and combine the two
+        (`splitting.combine_grids`, ``min_part``).
+
+    Returns
+    -------
+    labels : (M,) int64, 0, 1, ... by decreasing size (ties by lowest point index), -1 dropped.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    labels = np.asarray(labels, dtype=np.int64)
+    pn = np.asarray(pixel_node, dtype=np.int64)
+    tile = float(tile)
+    if not tile >= 1.0:
+        raise ValueError(f"tile must be at least 1 pixel, got {tile:g}")
+    out = np.full(len(points), -1, dtype=np.int64)
+    pix = node_pixels(pn, len(points))
+    sel = np.flatnonzero((labels >= 0) & (pix >= 0))
+    if sel.size == 0:
+        return out
+    pts, lab = points[sel], labels[sel]
+    w = pn.shape[1]
+    pr, pc = (pix[sel] // w).astype(np.float64), (pix[sel] % w).astype(np.float64)
+    m = sel.size
+    if two_grids:  # the second grid's clusters are disjoint copies (labels + L), its tiles moved by half a tile
+        n_lab = int(lab.max()) + 1
+        pr, pc = np.r_[pr, pr + 0.5 * tile], np.r_[pc, pc + 0.5 * tile]
+        lab = np.r_[lab, lab + n_lab]
+        pts = np.concatenate([pts, pts])
+    inv, ei, ej, C = tile_patches(lab, np.floor(pr / tile), np.floor(pc / tile))
+    seg = lccp_segments(pts, inv, C, ei, ej, np.asarray(viewpoint, dtype=float),
+                        concavity_tolerance_deg=concavity_tolerance_deg, smoothness_deg=smoothness_deg,
+                        convex_fraction=convex_fraction, min_size=min_size, table=table, margin=float(margin))
+    got = rank_clusters(seg[inv], min_size)
+    out[sel] = combine_grids(got[:m], got[m:], int(min_size), min_part) if two_grids else got
+    return out
