@@ -66,11 +66,14 @@ OPTIONS: dict[str, tuple[Any, Any]] = {
         "convexity merging of patches) after the Euclidean clustering.")),
     "split_cell": (float, typer.Option(
         0.01, "--split-cell", min=0.001, max=0.2, help="Metres: patch size of the splitting.")),
+    "split_tile": (int, typer.Option(
+        4, "--split-tile", min=0, max=64, help="Pixels of the input image per side of the splitting's patches for an "
+        "organised (H, W, 3) cloud (image tiles, at least the stride 2); 0 = the 3-D cells of --split-cell.")),
     "concavity_tolerance": (float, typer.Option(
         10.0, "--concavity-tolerance", min=0.0, max=89.9,
         help="Degrees: concave links between patches flatter than this are not cuts.")),
     "smoothness": (float, typer.Option(
-        13.0, "--smoothness", min=0.1, max=89.9, help="Degrees: neighbouring patches whose normals differ by less "
+        15.0, "--smoothness", min=0.1, max=89.9, help="Degrees: neighbouring patches whose normals differ by less "
         "than this form one smooth facet before the convexity merge.")),
 }
 
@@ -132,7 +135,7 @@ def perception_params(options: dict[str, Any], seed: int, min_confidence: float 
         raise KsError(f"--min-cluster-size {o['min_cluster_size']} exceeds --max-cluster-size {o['max_cluster_size']}")
     same = ("voxel_size", "plane_threshold", "plane_iterations", "ransac_sample", "max_planes", "plane_stop_fraction",
             "plane_min_extent", "plane_min_fraction", "max_height", "cluster_tolerance", "min_cluster_size",
-            "max_cluster_size", "split", "split_cell")
+            "max_cluster_size", "split", "split_cell", "split_tile")
     return PerceptionParams(
         **{name: o[name] for name in same}, crop_box=box, up=up_axis, table_max_tilt_deg=o["table_max_tilt"],
         hull_filter=o["hull"], concavity_tolerance_deg=o["concavity_tolerance"], smoothness_deg=o["smoothness"],

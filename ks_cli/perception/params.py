@@ -50,6 +50,9 @@ class PerceptionParams:
     concavity_tolerance_deg : deg, concave links flatter than this are kept [--concavity-tolerance].
     smoothness_deg : deg, patches whose normals differ by less than this form one smooth facet
         before the convexity merge [--smoothness].
+    split_tile : organised (H, W, 3) input only: pixels of the input image per side of the
+        splitting's image-tile patches (`grid_splitting`; at least ``stride``); 0 = the 3-D cells
+        of ``split_cell`` as for unorganised input [--split-tile].
     stride : organised (H, W, 3) input only: keep every ``stride``-th pixel along both image
         axes before the voxel grid (1 = all) [--stride].
     seed : seeds Open3D's RANSAC [--seed].
@@ -82,7 +85,7 @@ class PerceptionParams:
     split: bool = True
     split_cell: float = 0.01
     concavity_tolerance_deg: float = 10.0
-    smoothness_deg: float = 13.0
+    smoothness_deg: float = 15.0
     split_tile: int = 4
     stride: int = 2
     seed: int = 0
@@ -98,6 +101,9 @@ class PerceptionParams:
             raise KsError(f"--smoothness must lie in (0, 90) degrees, got {self.smoothness_deg:g}")
         if int(self.stride) < 1:
             raise KsError(f"--stride must be at least 1, got {self.stride}")
+        if int(self.split_tile) != 0 and not int(self.stride) <= int(self.split_tile) <= 64:
+            raise KsError(f"--split-tile must be 0 (3-D cells) or lie in [{int(self.stride)}, 64] pixels (at least "
+                          f"the stride {int(self.stride)}), got {self.split_tile}")
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)

@@ -3,8 +3,8 @@
 ``perceive(points, params, classifier, viewpoint)``: crop -> voxel grid -> RANSAC plane peeling
 with least-squares refit -> table choice -> removal of plane inliers and of everything not
 standing on the table -> Euclidean clustering (Eq. 5; over the pixel grid for organised clouds)
--> splitting at concave creases -> features -> RBF-SVM label -> shape-prior corrected pose,
-every stage timed. Pure: numpy in, `PerceptionResult` out.
+-> splitting at concave creases (over image tiles for organised clouds) -> features -> RBF-SVM
+label -> shape-prior corrected pose, every stage timed. Pure: numpy in, `PerceptionResult` out.
 
 The parameters are `params.PerceptionParams`, the result types `result`; scenes with ground
 truth (training samples, held-out evaluation) are `evaluation`.
