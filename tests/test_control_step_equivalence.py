@@ -11,6 +11,7 @@ import numpy as np
 from ks_cli.config import load_hand
 from ks_cli.control.hand_geometry import hand_geometry
 from ks_cli.control.kinematics import fingertip_frames_jacobian, hand_link_frames
+from ks_cli.control.grasp import to_contact_frames
 from ks_cli.control.synergy import interp_rows
 
 
@@ -60,3 +61,17 @@ def test_level_by_level_chains_equal_the_chain_loop():
             np.testing.assert_array_equal(tips[f, :3, :3], T[:3, :3])
             np.testing.assert_array_equal(tips[f, :3, 3], T[:3, :3] @ geom.pad_point[f] + T[:3, 3])
         assert J.shape == (5, 3, hand.n_joints) and np.isfinite(J).all()
+
+
+def test_few_contact_frames_in_python_floats_equal_the_numpy_path():
+    """`to_contact_frames` of up to 8 contacts runs in Python floats; its numbers are the numpy
+    path's (taken for 9 and more rows, row by row the same formula), bit for bit."""
+    rng = np.random.default_rng(4)
+    for n in range(1, 9):
+        for _ in range(200):
+            f = rng.normal(size=(n, 3)) * rng.uniform(0.0, 5.0)
+            nrm = rng.normal(size=(n, 3)) * rng.uniform(1e-3, 1.0)
+            pad = np.vstack([f, np.ones((9 - n + 1, 3))]), np.vstack([nrm, np.ones((9 - n + 1, 3))])
+            np.testing.assert_array_equal(to_contact_frames(f, nrm), to_contact_frames(*pad)[:n])
+    zero = to_contact_frames(np.ones((1, 3)), np.zeros((1, 3)))   # a zero normal: no division by 0
+    assert np.isfinite(zero).all()

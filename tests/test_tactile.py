@@ -107,6 +107,23 @@ def test_rate_latency_noise_and_range():
     np.testing.assert_array_equal(noisy.update(model, data), first)
 
 
+def test_block_drawn_noise_is_the_per_sample_draws():
+    """The sensor draws its noise 256 samples at a time: the readings are those of one
+    ``rng.normal(0, std, (P, 3))`` per sample from the same seed (over more than one block)."""
+    model, data = _pad_with_weight("0 0 0", 0.2)
+    pad = model.geom("pad").id
+    for _ in range(300):
+        mujoco.mj_step(model, data)
+    sensor = TactileArray(model, [pad], rate_hz=1000.0, latency_s=0.0, noise_std_n=0.05, seed=11)
+    true = sensor.true_forces(model, data)
+    rng = np.random.default_rng(11)
+    for _ in range(600):
+        data.time += model.opt.timestep
+        got = sensor.update(model, data)
+        want = np.minimum(np.maximum(true + rng.normal(0.0, 0.05, true.shape), -sensor.range_n), sensor.range_n)
+        np.testing.assert_array_equal(got, want)
+
+
 def test_latency_delays_a_step_in_force():
     model, data = _pad_with_weight("0 0 0", 0.2)
     pad = model.geom("pad").id

@@ -21,6 +21,7 @@ internal (squeezing) part that moves along the synergy directions (Eq. 11)::
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -105,6 +106,8 @@ def to_contact_frames(forces: np.ndarray, normals: np.ndarray) -> np.ndarray:
     """
     f = _rows(forces)
     nrm = _rows(normals)
+    if f.shape == nrm.shape and f.ndim == 2 and f.shape[1] == 3 and f.shape[0] <= 8:
+        return _to_contact_frames_small(f.tolist(), nrm.tolist())
     # np.linalg.norm(x, axis=1) is sqrt(add.reduce(x * x, axis=1)): the same numbers, called directly
     nrm = nrm / np.maximum(np.sqrt(np.add.reduce(nrm * nrm, axis=1, keepdims=True)), 1e-12)
     fn = np.add.reduce(f * nrm, axis=1)
@@ -113,6 +116,20 @@ def to_contact_frames(forces: np.ndarray, normals: np.ndarray) -> np.ndarray:
     out[:, 0] = fn
     out[:, 1] = np.sqrt(np.add.reduce(t * t, axis=1))
     return out
+
+
+def _to_contact_frames_small(f: list, nrm: list) -> np.ndarray:
+    """`to_contact_frames` of a few contacts in Python floats: the same IEEE operations in the same
+    order as the numpy path (numpy reduces a row of 3 as ``(x0 + x1) + x2``; ``math.sqrt`` and
+    ``np.sqrt`` are both correctly rounded), without numpy's per-call cost (a control-step path)."""
+    out = []
+    for (f0, f1, f2), (n0, n1, n2) in zip(f, nrm):
+        d = max(math.sqrt((n0 * n0 + n1 * n1) + n2 * n2), 1e-12)
+        n0, n1, n2 = n0 / d, n1 / d, n2 / d
+        fn = (f0 * n0 + f1 * n1) + f2 * n2
+        t0, t1, t2 = f0 - fn * n0, f1 - fn * n1, f2 - fn * n2
+        out.append((fn, math.sqrt((t0 * t0 + t1 * t1) + t2 * t2), 0.0))
+    return np.array(out, dtype=float).reshape(len(out), 3)
 
 
 def friction_margin(forces: np.ndarray, mu: float | np.ndarray, min_normal: float = 1e-3) -> np.ndarray:

@@ -34,9 +34,10 @@ def vec_norm(v: np.ndarray) -> float:
 def rotation_error(R_current: np.ndarray, R_target: np.ndarray) -> np.ndarray:
     """Rotation vector (3,) of ``R_target R_current^T`` (world frame), angle in [0, pi]."""
     Re = np.asarray(R_target) @ np.asarray(R_current).T
-    cos = min(max((Re.trace() - 1.0) / 2.0, -1.0), 1.0)
-    angle = np.arccos(cos)   # numpy's arccos (not math.acos: their last bits differ)
     r = Re.tolist()   # Python floats: numpy's scalar arithmetic without its per-element cost
+    # the trace as numpy sums a 3-element diagonal: ((a00 + a11) + a22)
+    cos = min(max(((r[0][0] + r[1][1]) + r[2][2] - 1.0) / 2.0, -1.0), 1.0)
+    angle = np.arccos(cos)   # numpy's arccos (not math.acos: their last bits differ)
     v = np.array([r[2][1] - r[1][2], r[0][2] - r[2][0], r[1][0] - r[0][1]])
     if angle < 1e-9:
         return 0.5 * v
@@ -117,12 +118,12 @@ def dls_step(
     dq0 = np.zeros(n) if q_rest_a is None else null_gain * (q_rest_a - q)
     dq = dq0 + J.T @ solve(J @ J.T + damping ** 2 * eye_m, err - J @ dq0)
     if max_step is not None and n:
-        peak = float(np.abs(dq).max())
+        peak = max(map(abs, dq.tolist()))   # np.abs(dq).max() (exact either way)
         if peak > max_step:
             dq *= max_step / peak
     q_new = q + dq
-    if (q_new >= lower).all() and (q_new <= upper).all():
-        return q_new
+    if all(lo <= x <= hi for lo, x, hi in zip(lower.tolist(), q_new.tolist(), upper.tolist())):
+        return q_new   # (comparisons are exact: the same test as the numpy one)
     active = np.ones(n, dtype=bool)
     dq = np.zeros(n)
     for _ in range(4):

@@ -68,8 +68,8 @@ def active_contacts(model: Any, data: Any) -> ContactState:
         return ContactState([], [], np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3)), {})
     con = data.contact   # the state's ncon contacts
     addr = con.efc_address
-    sel = np.flatnonzero(addr >= 0)
-    idx = sel.tolist()
+    idx = [i for i, a in enumerate(addr.tolist()) if a >= 0]   # np.flatnonzero(addr >= 0), for a handful
+    sel = np.array(idx, dtype=np.int64)
     if sel.size and int(model.opt.cone) == _ELLIPTIC:
         force, normal = _elliptic_forces(data, con, sel, addr[sel])
     else:

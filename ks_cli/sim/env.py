@@ -263,6 +263,10 @@ class SimEnv:
         self._dkin = mujoco.MjData(self.model)
         self._jp = np.zeros((3, self.model.nv))
         self._jr = np.zeros((3, self.model.nv))
+        a = np.asarray(self.h.arm_dof, dtype=int)   # the arm's Jacobian columns: a slice when contiguous
+        self._arm_cols = (slice(int(a[0]), int(a[-1]) + 1) if a.size and np.array_equal(a, np.arange(a[0], a[-1] + 1))
+                          else a)
+        self._n_arm = int(a.size)
         self.steps = 0
         self.physics_time = 0.0
         self.monitors = Monitors(self)
@@ -342,7 +346,12 @@ class SimEnv:
         mujoco.mj_comPos(self.model, dk)
         site = self.h.palm_site
         mujoco.mj_jacSite(self.model, dk, self._jp, self._jr, site)
-        J = np.concatenate((self._jp[:, self.h.arm_dof], self._jr[:, self.h.arm_dof]))   # np.vstack's
+        # np.vstack's numbers and memory layout: the integer-array column index of the arm's dofs gave
+        # Fortran-ordered blocks and a Fortran-ordered J, and a matmul's last bit depends on the layout
+        cols = self._arm_cols
+        J = np.empty((6, self._n_arm), order="F")
+        J[:3] = self._jp[:, cols]
+        J[3:] = self._jr[:, cols]
         return dk.site_xpos[site].copy(), dk.site_xmat[site].reshape(3, 3).copy(), J
 
     # ------------------------------------------------------------------ sensing and truth

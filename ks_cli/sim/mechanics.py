@@ -51,19 +51,21 @@ def subtree_geoms(model: Any, body: int | str) -> np.ndarray:
     return np.flatnonzero(inside[np.asarray(model.geom_bodyid)])
 
 
-def object_contact_forces(model: Any, data: Any, geoms: np.ndarray, contacts: Any = None) -> dict[int, np.ndarray]:
+def object_contact_forces(model: Any, data: Any, geoms: np.ndarray, contacts: Any = None, *,
+                          slots: dict[int, int] | None = None) -> dict[int, np.ndarray]:
     """Total contact force (3,) (N, world) on the object from each other geom touching it.
 
     ``geoms`` are the object's geom ids; the result maps the other geom's id to the force the
     object receives from it. ``contacts``: the state's `ks_cli.sim.contacts.active_contacts`
-    when the caller has them.
+    when the caller has them; ``slots`` ``{geom: 0}`` of ``geoms`` when the caller keeps it.
     """
     from ks_cli.sim.contacts import active_contacts
 
     out: dict[int, np.ndarray] = {}
     if contacts is None:
         contacts = active_contacts(model, data)
-    slots = {int(g): 0 for g in np.asarray(geoms).tolist()}
+    if slots is None:
+        slots = {int(g): 0 for g in np.asarray(geoms).tolist()}
     hits = [h for h in contacts.touching(slots) if (h[3] >= 0) != (h[4] >= 0)]   # the object against another geom
     if not hits:
         return out
@@ -103,6 +105,7 @@ class BreakageMonitor:
             raise KsError(f"window_steps must be >= 1, got {window_steps}")
         self.body = body_id(model, object_body)
         self.geoms = subtree_geoms(model, self.body)
+        self._slots = {int(g): 0 for g in self.geoms.tolist()}
         self.force_limit = None if force_limit is None else float(force_limit)
         self.window_steps = int(window_steps)
         self.reset()
@@ -119,7 +122,7 @@ class BreakageMonitor:
     def update(self, model: Any, data: Any, contacts: Any = None) -> float:
         """Process the current step; returns the filtered pair force (N). ``contacts``: the
         state's `ks_cli.sim.contacts.active_contacts` when the caller has them."""
-        forces = object_contact_forces(model, data, self.geoms, contacts)
+        forces = object_contact_forces(model, data, self.geoms, contacts, slots=self._slots)
         self.raw_force = max((math.sqrt(float(f @ f)) for f in forces.values()), default=0.0)
         self._hist[self._n % self.window_steps] = self.raw_force
         self._n += 1

@@ -171,10 +171,24 @@ class TactileArray:
     def reset(self) -> None:
         """Clear the buffer and the held sample; re-seed the noise."""
         self._rng = np.random.default_rng(self.seed)
+        self._noise_block: np.ndarray | None = None
+        self._noise_k = 0
         self._buf: deque[tuple[float, np.ndarray]] = deque(maxlen=self._maxlen)
         self._next = -np.inf
         self.reading = np.zeros((self.pad_geoms.size, 3))
         self.sample_time = -np.inf
+
+    def _noise(self, shape: tuple[int, ...]) -> np.ndarray:
+        """The next sample's noise (``shape``): ``rng.normal(0, noise_std_n, shape)``, drawn 256
+        samples at a time (the generator fills an array element by element, so a block holds the
+        same numbers as the separate draws, in the same order; the generator serves nothing else)."""
+        blk = self._noise_block
+        if blk is None or self._noise_k >= len(blk) or blk.shape[1:] != tuple(shape):
+            blk = self._noise_block = self._rng.normal(0.0, self.noise_std_n, (256, *shape))
+            self._noise_k = 0
+        out = blk[self._noise_k]
+        self._noise_k += 1
+        return out
 
     def true_forces(self, model: Any, data: Any) -> np.ndarray:
         """Noise-free, delay-free readings ``[normal, t1, t2]`` (P, 3) (N) at the current state."""
@@ -206,7 +220,7 @@ class TactileArray:
                     value = vb
                 else:
                     break
-            noisy = value + (self._rng.normal(0.0, self.noise_std_n, value.shape) if self.noise_std_n > 0 else 0.0)
+            noisy = value + (self._noise(value.shape) if self.noise_std_n > 0 else 0.0)
             self.reading = clip(noisy, -self.range_n, self.range_n)
             self.sample_time = t
             period = 1.0 / self.rate_hz
