@@ -75,3 +75,40 @@ def test_few_contact_frames_in_python_floats_equal_the_numpy_path():
             np.testing.assert_array_equal(to_contact_frames(f, nrm), to_contact_frames(*pad)[:n])
     zero = to_contact_frames(np.ones((1, 3)), np.zeros((1, 3)))   # a zero normal: no division by 0
     assert np.isfinite(zero).all()
+
+
+def test_sensed_contact_forces_equal_the_einsum_form():
+    """The control step's sensed contact forces (Python floats) are the numbers of the numpy form
+    (`einsum` of the pad rotations and the readings, then `contact_frame_forces`) for 2-5 pads
+    (for one pad numpy's einsum takes another kernel: the agent keeps the numpy form there)."""
+    from ks_cli.control.synergy import contact_frame_forces, sensed_contact_forces
+
+    rng = np.random.default_rng(5)
+    for _ in range(300):
+        tac = rng.normal(size=(5, 3))
+        rot = np.linalg.qr(rng.normal(size=(5, 3, 3)))[0]
+        pos, centre = rng.normal(size=(5, 3)) * 0.05, rng.normal(size=3) * 0.05
+        idx = sorted(rng.choice(5, size=int(rng.integers(2, 6)), replace=False).tolist())
+        fw = np.einsum("pij,pj->pi", rot[idx], tac[idx][:, [1, 2, 0]])
+        np.testing.assert_array_equal(sensed_contact_forces(tac, rot, pos, idx, centre),
+                                      contact_frame_forces(fw, pos[idx], centre))
+
+
+def test_force_target_of_few_contacts_equals_the_numpy_form():
+    """`GripRegulator.force_target` (Python floats for a few contacts) against its numpy formula:
+    ``max(force_min, f_wrench, max |F_t| / (mu (1 - m)))``, boosted when a contact slips, capped."""
+    from ks_cli.control.grasp import GripRegulator, RegulatorConfig, _margin, required_normal_force
+
+    rng = np.random.default_rng(6)
+    cfg = RegulatorConfig(force_min=0.8, force_max=2.0, force_limit=3.0)
+    reg = GripRegulator(cfg, mu=0.6)
+    for _ in range(500):
+        f = np.abs(rng.normal(size=(int(rng.integers(1, 6)), 3))) * rng.uniform(0.0, 3.0)
+        f[rng.random(len(f)) < 0.2, 0] = 0.0          # some pads without contact
+        wrench = float(rng.uniform(0.0, 2.0))
+        ft = np.hypot(f[:, 1], f[:, 2])
+        target = max(cfg.force_min, wrench, float(np.max(required_normal_force(ft, 0.6, cfg.margin_target))))
+        if (_margin(f[:, 0], ft, 0.6) < 0.0).any():
+            target *= cfg.slip_boost
+        top = min(cfg.force_max, cfg.safety * cfg.force_limit)
+        assert reg.force_target(f, wrench) == min(max(target, cfg.force_min), max(top, cfg.force_min))

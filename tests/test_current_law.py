@@ -115,3 +115,11 @@ def test_analytic_check_beside_the_network_is_sampled_and_leaves_the_command_unc
         if sampled.checked_:
             np.testing.assert_array_equal(sampled.analytic_, every.analytic_)
     assert flags == [True, False, False, True, False, False, True]
+
+
+def test_desired_forces_share_of_the_touching_pads_is_exact():
+    hand = load_hand()
+    law = CurrentLaw(hand, motor_params(hand), np.array([0, 1, 2, 3]), kp=2.0, kv=0.02)
+    f = law.desired_forces(1.0, np.full(4, 0.5), np.array([0.9, 0.3, 0.0, 0.4]))
+    assert f.dtype == np.float64 and f.tolist() == [1.0, 0.5, 0.0, 0.5]
+    assert law.desired_forces(0.9, np.full(4, 0.5)).tolist() == [0.9, 0.9 / 3, 0.9 / 3, 0.9 / 3]

@@ -104,15 +104,13 @@ class CurrentLaw:
         n = len(self.grasp_idx)
         if n == 0:
             return np.zeros(0)
-        share = np.ones(n - 1, dtype=bool)
+        share = [True] * (n - 1)
         if sensed_normal is not None and n > 1:
-            touching = np.asarray(sensed_normal, dtype=float)[1:] > self.contact_threshold
-            if touching.any():
+            touching = [x > self.contact_threshold for x in np.asarray(sensed_normal, dtype=float)[1:].tolist()]
+            if any(touching):
                 share = touching
-        f = np.zeros(n)
-        f[1:][share] = grip_target / max(int(share.sum()), 1)
-        f[0] = grip_target
-        return f
+        each = grip_target / max(sum(share), 1)
+        return np.array([grip_target] + [each if on else 0.0 for on in share], dtype=float)
 
     def force(self, f_desired: np.ndarray, sensed_normal: np.ndarray, theta_ref: np.ndarray, theta: np.ndarray,
               theta_dot: np.ndarray, dt: float) -> np.ndarray:

@@ -249,11 +249,26 @@ class GripRegulator:
         """The grip force target f* (N) for contact forces (n, 3) ``[F_n, F_t1, F_t2]``."""
         c = self.config
         f = _rows(forces)
-        ft = np.hypot(f[:, 1], f[:, 2])
+        ft = np.hypot(f[:, 1], f[:, 2])   # numpy's hypot (math.hypot's last bit differs)
+        if np.ndim(self.mu) == 0 and len(f) <= 8:
+            return self._force_target_small(f[:, 0].tolist(), ft.tolist(), f_wrench)
         need = float(np.max(required_normal_force(ft, self.mu, c.margin_target))) if len(f) else 0.0
         target = max(c.force_min, f_wrench, need)
         margins = _margin(f[:, 0], ft, self.mu)   # friction_margin(f, mu), its hypot computed once
         if (margins < 0.0).any():   # NaN (no contact) compares False
+            target *= c.slip_boost
+        top = min(c.force_max, c.safety * c.force_limit)
+        return float(min(max(target, c.force_min), max(top, c.force_min)))
+
+    def _force_target_small(self, fn: list[float], ft: list[float], f_wrench: float) -> float:
+        """`force_target` of a few contacts in Python floats: `required_normal_force`'s and
+        `friction_margin`'s element-wise operations, the same numbers without numpy's calls."""
+        c = self.config
+        mu = float(self.mu)
+        den = mu * (1.0 - c.margin_target)
+        need = max([t / den for t in ft]) if ft else 0.0
+        target = max(c.force_min, f_wrench, need)
+        if any(1.0 - t / (mu * n) < 0.0 for n, t in zip(fn, ft) if n > 1e-3):   # a contact slips
             target *= c.slip_boost
         top = min(c.force_max, c.safety * c.force_limit)
         return float(min(max(target, c.force_min), max(top, c.force_min)))
@@ -281,7 +296,7 @@ class GripRegulator:
         self.target_ = self.force_target(f, f_wrench)
         fn = f[:, 0]
         level = float(np.mean(fn)) if grip is None else float(np.dot(np.asarray(grip, dtype=float), fn))
-        strongest = float(np.max(fn)) if len(fn) else 0.0
+        strongest = max(fn.tolist()) if len(fn) else 0.0   # np.max's value
         err = self.target_ - level
         ceiling = c.safety * c.force_limit
         if strongest > ceiling:            # about to damage the object: back off hard

@@ -24,6 +24,7 @@ import numpy as np
 from ks_cli.control.grasp import (
     GripRegulator,
     RegulatorConfig,
+    _to_contact_frames_small,
     grasp_matrix,
     object_wrench,
     squeeze_for_wrench,
@@ -259,6 +260,25 @@ def contact_frame_forces(readings_world: np.ndarray, pad_pos: np.ndarray, centre
     round object), so that a pad touching with its edge still gets a meaningful friction cone."""
     normals = np.asarray(centre_est, dtype=float)[None, :] - np.asarray(pad_pos, dtype=float)
     return to_contact_frames(readings_world, normals)
+
+
+def sensed_contact_forces(tactile: np.ndarray, pad_rot: np.ndarray, pad_pos: np.ndarray, idx: list[int],
+                          centre_est: np.ndarray) -> np.ndarray:
+    """`contact_frame_forces` of the pads ``idx`` from their readings ``[normal, t1, t2]`` (P, 3),
+    rotations (P, 3, 3) and positions (P, 3): each reading turned to the world
+    (``R [t1, t2, normal]``) and expressed in the frame towards ``centre_est``. In Python floats,
+    the IEEE operations of ``einsum("pij,pj->pi", R, local)`` (a sequential sum over j) and of
+    `to_contact_frames` in their order: the same numbers for two or more pads (for one pad numpy's
+    einsum takes another kernel), without numpy's per-call cost (the control step's path)."""
+    tac, rot, pos = tactile.tolist(), pad_rot.tolist(), pad_pos.tolist()
+    c0, c1, c2 = np.asarray(centre_est, dtype=float).tolist()
+    fw, nrm = [], []
+    for p in idx:
+        fn, t1, t2 = tac[p]
+        R, x = rot[p], pos[p]
+        fw.append([(r[0] * t1 + r[1] * t2) + r[2] * fn for r in R])
+        nrm.append([c0 - x[0], c1 - x[1], c2 - x[2]])
+    return _to_contact_frames_small(fw, nrm)
 
 
 def wrench_need(pad_pos: np.ndarray, centre_est: np.ndarray, prior: ObjectPrior, accel: np.ndarray | None,

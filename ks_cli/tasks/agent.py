@@ -29,6 +29,7 @@ from ks_cli.control.synergy import (
     SynergyReference,
     contact_frame_forces,
     min_jerk,
+    sensed_contact_forces,
     wrench_need,
 )
 from ks_cli.sim.env import Command, EpisodeFailure, Observation, SimEnv
@@ -61,6 +62,7 @@ class Agent(GraspPlanning, EpisodeRecording):
         self.env, self.cfg, self.hand, self.ref, self.style, self.opt = env, cfg, hand, ref, style, options
         self.geom = hand_geometry(hand)
         self.grasp_idx = np.array([FINGER_ORDER.index(f) for f in cfg.grasp.fingers])
+        self._grasp_list = self.grasp_idx.tolist()
         self.grip_w = grip_weights(cfg.grasp.fingers)
         self.prior = ObjectPrior(mass=cfg.object.mass, friction=cfg.object.friction, force_limit=cfg.object.force_limit)
         self.q_home = PANDA_HOME.copy()
@@ -98,7 +100,13 @@ class Agent(GraspPlanning, EpisodeRecording):
         return self.obs.palm_pos + self.obs.palm_rot @ self.obj_in_palm_est
 
     def sensed_contacts(self) -> np.ndarray:
-        obs, gi = self.obs, self.grasp_idx
+        obs = self.obs
+        # the numbers of the numpy form below, in Python floats (for one pad numpy's einsum takes
+        # another kernel, whose last bits differ: that case keeps the numpy form)
+        if 2 <= len(self._grasp_list) <= 8:
+            return sensed_contact_forces(obs.tactile, obs.pad_rot, obs.pad_pos, self._grasp_list,
+                                         self.object_centre_estimate())
+        gi = self.grasp_idx
         local = obs.tactile[gi][:, [1, 2, 0]]
         fw = einsum("pij,pj->pi", obs.pad_rot[gi], local)
         return contact_frame_forces(fw, obs.pad_pos[gi], self.object_centre_estimate())
