@@ -9,9 +9,9 @@ import math
 import numpy as np
 
 from ks_cli.config import load_hand
+from ks_cli.control.grasp import to_contact_frames
 from ks_cli.control.hand_geometry import hand_geometry
 from ks_cli.control.kinematics import fingertip_frames_jacobian, hand_link_frames
-from ks_cli.control.grasp import to_contact_frames
 from ks_cli.control.synergy import interp_rows
 
 
