@@ -21,6 +21,7 @@ internal (squeezing) part that moves along the synergy directions (Eq. 11)::
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -105,6 +106,8 @@ def to_contact_frames(forces: np.ndarray, normals: np.ndarray) -> np.ndarray:
     """
     f = _rows(forces)
     nrm = _rows(normals)
+    if f.shape == nrm.shape and f.ndim == 2 and f.shape[1] == 3 and f.shape[0] <= 8:
+        return _to_contact_frames_small(f.tolist(), nrm.tolist())
     # np.linalg.norm(x, axis=1) is sqrt(add.reduce(x * x, axis=1)): the same numbers, called directly
     nrm = nrm / np.maximum(np.sqrt(np.add.reduce(nrm * nrm, axis=1, keepdims=True)), 1e-12)
     fn = np.add.reduce(f * nrm, axis=1)
@@ -113,6 +116,20 @@ def to_contact_frames(forces: np.ndarray, normals: np.ndarray) -> np.ndarray:
     out[:, 0] = fn
     out[:, 1] = np.sqrt(np.add.reduce(t * t, axis=1))
     return out
+
+
+def _to_contact_frames_small(f: list, nrm: list) -> np.ndarray:
+    """`to_contact_frames` of a few contacts in Python floats: the same IEEE operations in the same
+    order as the numpy path (numpy reduces a row of 3 as ``(x0 + x1) + x2``; ``math.sqrt`` and
+    ``np.sqrt`` are both correctly rounded), without numpy's per-call cost (a control-step path)."""
+    out = []
+    for (f0, f1, f2), (n0, n1, n2) in zip(f, nrm):
+        d = max(math.sqrt((n0 * n0 + n1 * n1) + n2 * n2), 1e-12)
+        n0, n1, n2 = n0 / d, n1 / d, n2 / d
+        fn = (f0 * n0 + f1 * n1) + f2 * n2
+        t0, t1, t2 = f0 - fn * n0, f1 - fn * n1, f2 - fn * n2
+        out.append((fn, math.sqrt((t0 * t0 + t1 * t1) + t2 * t2), 0.0))
+    return np.array(out, dtype=float).reshape(len(out), 3)
 
 
 def friction_margin(forces: np.ndarray, mu: float | np.ndarray, min_normal: float = 1e-3) -> np.ndarray:
@@ -232,11 +249,26 @@ class GripRegulator:
         """The grip force target f* (N) for contact forces (n, 3) ``[F_n, F_t1, F_t2]``."""
         c = self.config
         f = _rows(forces)
-        ft = np.hypot(f[:, 1], f[:, 2])
+        ft = np.hypot(f[:, 1], f[:, 2])   # numpy's hypot (math.hypot's last bit differs)
+        if np.ndim(self.mu) == 0 and len(f) <= 8:
+            return self._force_target_small(f[:, 0].tolist(), ft.tolist(), f_wrench)
         need = float(np.max(required_normal_force(ft, self.mu, c.margin_target))) if len(f) else 0.0
         target = max(c.force_min, f_wrench, need)
         margins = _margin(f[:, 0], ft, self.mu)   # friction_margin(f, mu), its hypot computed once
         if (margins < 0.0).any():   # NaN (no contact) compares False
+            target *= c.slip_boost
+        top = min(c.force_max, c.safety * c.force_limit)
+        return float(min(max(target, c.force_min), max(top, c.force_min)))
+
+    def _force_target_small(self, fn: list[float], ft: list[float], f_wrench: float) -> float:
+        """`force_target` of a few contacts in Python floats: `required_normal_force`'s and
+        `friction_margin`'s element-wise operations, the same numbers without numpy's calls."""
+        c = self.config
+        mu = float(self.mu)
+        den = mu * (1.0 - c.margin_target)
+        need = max([t / den for t in ft]) if ft else 0.0
+        target = max(c.force_min, f_wrench, need)
+        if any(1.0 - t / (mu * n) < 0.0 for n, t in zip(fn, ft) if n > 1e-3):   # a contact slips
             target *= c.slip_boost
         top = min(c.force_max, c.safety * c.force_limit)
         return float(min(max(target, c.force_min), max(top, c.force_min)))
@@ -264,7 +296,7 @@ class GripRegulator:
         self.target_ = self.force_target(f, f_wrench)
         fn = f[:, 0]
         level = float(np.mean(fn)) if grip is None else float(np.dot(np.asarray(grip, dtype=float), fn))
-        strongest = float(np.max(fn)) if len(fn) else 0.0
+        strongest = max(fn.tolist()) if len(fn) else 0.0   # np.max's value
         err = self.target_ - level
         ceiling = c.safety * c.force_limit
         if strongest > ceiling:            # about to damage the object: back off hard
