@@ -8,6 +8,8 @@ For every frame it prints:
   then the voxel grid), per stage, with the splitting step's cost, cold (a first frame) and in
   the steady state of a stream (``previous=`` the last frame's result: planes reused while they fit);
 * ``perceive`` on the same points as an unorganised (N, 3) cloud (the path of other inputs);
+* the organised frame with the splitting on 3-D cells (``split_tile=0``, the earlier default)
+  instead of image tiles, in the same rounds: splitting and frame time, both ratios;
 * plain Open3D with the same voxel size, clustering radius and RANSAC budget: NaN drop,
   ``voxel_down_sample``, ``segment_plane`` (same inlier distance, same maximum iterations and
   stop probability, scored on every voxel point), ``cluster_dbscan`` (eps = the clustering
@@ -133,7 +135,8 @@ def bench_frame(name, org, params, vp, rounds, full_repeat) -> dict:
     prev = perceive(org, params, **kw)   # warm-up (first-call costs); the steady state's first previous frame
     plain_open3d(org, params)  # warm-up (thread pools, first-call costs)
     ours, ours_flat, plain, n_plain, cpu_ours, cpu_plain = [], [], [], 0, [], []
-    steady, cpu_steady = [], []
+    steady, cpu_steady, cells = [], [], []
+    p_cells = PerceptionParams(**{**params.to_dict(), "crop_box": params.crop_box, "up": params.up, "split_tile": 0})
     for _ in range(rounds):
         c0 = time.process_time()
         ours.append(perceive(org, params, **kw))  # cold: a first frame, nothing reused
@@ -147,6 +150,7 @@ def bench_frame(name, org, params, vp, rounds, full_repeat) -> dict:
         cpu_steady.append(time.process_time() - c2)
         steady.append(prev)
         ours_flat.append(perceive(flat, params, **kw).timings["total"])
+        cells.append(perceive(org, p_cells, **kw).timings)  # the organised frame split on 3-D cells (--split-tile 0)
     ref = [full_resolution(org, params, vp if vp is not None else np.zeros(3)) for _ in range(full_repeat)]
     stages = [k for k in ours[0].timings if k != "total"]
     med = {k: float(np.median([r.timings[k] for r in ours])) for k in ours[0].timings}
@@ -171,6 +175,9 @@ def bench_frame(name, org, params, vp, rounds, full_repeat) -> dict:
         "ratio_vs_plain": float(np.median(plain)) / med["total"],
         "ratio_vs_full_resolution": float(np.median(ref)) / med["total"],
         "split_share": med["split"] / med["total"],
+        "cells_split_s": float(np.median([c["split"] for c in cells])),
+        "cells_total_s": float(np.median([c["total"] for c in cells])),
+        "n_objects_cells": len(perceive(org, p_cells, **kw).objects),
         "point_labels_s": t_mask,
     }
 
@@ -207,6 +214,10 @@ def main(argv: list[str] | None = None) -> int:
         print("      " + ", ".join(f"{k} {st[k] * 1e3:.1f}" for k in r["stages"]) + " ms")
         print(f"      splitting {m['split'] * 1e3:.1f} ms = {r['split_share']:.0%} of the frame; "
               f"point_labels (full-resolution mask, on request) {r['point_labels_s'] * 1e3:.1f} ms")
+        print(f"      image tiles vs 3-D cells (--split-tile 0, same rounds): splitting {m['split'] * 1e3:.1f} vs "
+              f"{r['cells_split_s'] * 1e3:.1f} ms, frame {m['total'] * 1e3:.1f} vs {r['cells_total_s'] * 1e3:.1f} ms "
+              f"(ratio cells / tiles {r['cells_split_s'] / m['split']:.2f}x, frame {r['cells_total_s'] / m['total']:.2f}x; "
+              f"{r['n_objects_cells']} objects with cells)")
         print(f"  perceive, unorganised      {r['perceive_unorganised_s'] * 1e3:7.1f} ms  "
               f"{1.0 / r['perceive_unorganised_s']:6.1f} fps")
         print(f"  plain Open3D (same voxel, radius, RANSAC budget) {r['plain_open3d_s'] * 1e3:7.1f} ms  "
