@@ -112,3 +112,27 @@ def test_force_target_of_few_contacts_equals_the_numpy_form():
             target *= cfg.slip_boost
         top = min(cfg.force_max, cfg.safety * cfg.force_limit)
         assert reg.force_target(f, wrench) == min(max(target, cfg.force_min), max(top, cfg.force_min))
+
+
+def test_python_float_forms_equal_the_numpy_forms():
+    """The position loop's currents and the friction margins of a few contacts (Python floats in
+    the control step) equal their numpy formulas bit for bit."""
+    from ks_cli.control.grasp import _margin
+    from ks_cli.control.motor import motor_params, position_loop_currents
+
+    hand = load_hand()
+    params = motor_params(hand)
+    lim = params.current_limit
+    rng = np.random.default_rng(7)
+    for _ in range(500):
+        ref, th, qd = (rng.normal(size=hand.n_joints) for _ in range(3))
+        kp, kv = float(rng.uniform(0.1, 5.0)), float(rng.uniform(0.0, 0.1))
+        want = np.clip((kp * (ref - th) - kv * qd) / params.torque_per_amp, -lim, lim)
+        np.testing.assert_array_equal(position_loop_currents(ref, th, qd, kp=kp, kv=kv, params=params), want)
+        fn, ft = np.abs(rng.normal(size=4)), np.abs(rng.normal(size=4))
+        fn[rng.random(4) < 0.3] = 0.0
+        mu = float(rng.uniform(0.2, 1.0))
+        want = np.full(4, np.nan)
+        on = fn > 1e-3
+        want[on] = 1.0 - ft[on] / (mu * fn[on])
+        np.testing.assert_array_equal(_margin(fn, ft, mu), want)

@@ -156,6 +156,10 @@ def friction_margin(forces: np.ndarray, mu: float | np.ndarray, min_normal: floa
 
 def _margin(fn: np.ndarray, ft: np.ndarray, mu: float | np.ndarray, min_normal: float = 1e-3) -> np.ndarray:
     """`friction_margin` from the normal forces ``fn`` and tangential magnitudes ``ft`` (n,)."""
+    if fn.ndim == 1 and fn.shape[0] <= 8 and np.ndim(mu) == 0:   # a few contacts: Python floats, the same operations
+        m = float(mu)
+        return np.array([1.0 - t / (m * n) if n > min_normal else np.nan for n, t in zip(fn.tolist(), ft.tolist())],
+                        dtype=float)
     out = np.full(fn.shape, np.nan)
     touching = fn > min_normal
     mu_t = float(mu) if np.ndim(mu) == 0 else np.broadcast_to(np.asarray(mu, dtype=float), fn.shape)[touching]

@@ -149,7 +149,15 @@ def position_loop_currents(theta_ref: np.ndarray, theta: np.ndarray, theta_dot: 
     ``kp`` (N m/rad) and ``kv`` (N m s/rad) are joint-space gains (``hand.toml`` ``[servo]``);
     with them a current-driven hand tracks a posture as the position servos do.
     """
-    tau = kp * (np.asarray(theta_ref, dtype=float) - np.asarray(theta, dtype=float)) - kv * np.asarray(theta_dot, dtype=float)
+    ref, th, qd = (np.asarray(x, dtype=float) for x in (theta_ref, theta, theta_dot))
+    lim = params.current_max
+    if ref.ndim == th.ndim == qd.ndim == 1 and ref.size == th.size == qd.size == len(lim):
+        # Python floats (a control-step path): the element-wise operations of the numpy form below,
+        # in its order (np.clip = minimum(maximum(x, -lim), lim)), without numpy's per-call cost
+        tpa = params.torque_per_amp
+        return np.array([min(max((kp * (r - t) - kv * v) / tpa, -c), c)
+                         for r, t, v, c in zip(ref.tolist(), th.tolist(), qd.tolist(), lim)], dtype=float)
+    tau = kp * (ref - th) - kv * qd
     lim = params.current_limit
     return clip(tau / params.torque_per_amp, -lim, lim)
 

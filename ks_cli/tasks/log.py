@@ -49,8 +49,8 @@ class EpisodeLog:
             extra = set(sample) - set(SERIES)
             raise ValueError(f"episode log sample: missing {sorted(missing)}, unknown {sorted(extra)}")
         rows = self._rows
-        for k, v in sample.items():
-            rows[k].append(np.array(v, dtype=float, copy=True))
+        for k, v in sample.items():   # copies as Python floats / nested lists (exact; cheaper than arrays)
+            rows[k].append(v.tolist() if isinstance(v, np.ndarray) else float(v))
 
     def arrays(self) -> dict[str, np.ndarray]:
         return {k: np.asarray(v, dtype=float) for k, v in self._rows.items()}

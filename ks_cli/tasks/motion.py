@@ -34,6 +34,7 @@ class Move:
     offset: np.ndarray | None = None
     _ends: tuple[np.ndarray, np.ndarray] | None = field(default=None, init=False, repr=False)
     _R_fixed: np.ndarray | None = field(default=None, init=False, repr=False)
+    _turns: bool | None = field(default=None, init=False, repr=False)
 
     def at(self, t: float) -> tuple[np.ndarray, np.ndarray, float]:
         u = t / max(self.duration, MIN_JERK_EPS)
@@ -42,7 +43,9 @@ class Move:
             R = self._R_fixed.copy()
         else:
             R = matrix_from_quat_wxyz(slerp_quat(self.q0, self.q1, s))
-            if np.array_equal(self.q0, self.q1):
+            if self._turns is None:   # the end quaternions do not change during the move
+                self._turns = not np.array_equal(self.q0, self.q1)
+            if not self._turns:
                 # no turn: slerp gives q0 / |q0| for every s >= 0 (q1 - q0 is exactly 0), the same
                 # rotation every step of the move
                 self._R_fixed = R.copy()
