@@ -22,6 +22,14 @@ SEE_ALL: tuple[int, ...] = (1, 1, 1, 1, 1, 1)
 SCENE_ONLY: tuple[int, ...] = (1, 1, 1, 0, 0, 0)
 
 
+def _rt(R: np.ndarray) -> np.ndarray:
+    """``R.T`` as a contiguous array: a (N, 3) x (3, 3) product of the image's rays with the
+    transposed view of the pose's rotation block takes numpy's unblocked loop (~23 ms for 640 x 480
+    rays); with a contiguous copy it goes to BLAS (~1.5 ms) with the same numbers (the same three
+    products and two sums per element; checked on every task frame by the episode hashes)."""
+    return np.ascontiguousarray(np.asarray(R, dtype=float).T)
+
+
 class DepthCamera:
     """Ray-cast depth camera.
 
@@ -76,7 +84,7 @@ class DepthCamera:
         intr = self.intrinsics
         H, W = intr.height, intr.width
         R, t = self.pose_world[:3, :3], self.pose_world[:3, 3]
-        vec = np.ascontiguousarray((self._unit_cam @ R.T).ravel())
+        vec = np.ascontiguousarray((self._unit_cam @ _rt(R)).ravel())
         cutoff = self.noise.max_range / float(self._cos_axis.min())
         self._cast(data, np.ascontiguousarray(t, dtype=float), vec, cutoff)
         hit = (self._geomid >= 0) & (self._dist >= 0)
@@ -170,7 +178,7 @@ class DepthCamera:
         ok = d > 0
         pts = self._rays_cam[ok] * d[ok, None]
         R, t = self.pose_world[:3, :3], self.pose_world[:3, 3]
-        return pts @ R.T + t, gid.ravel()[ok]
+        return pts @ _rt(R) + t, gid.ravel()[ok]
 
     def capture_organised(self, data) -> tuple[np.ndarray, np.ndarray]:
         """The organised cloud of a capture: (H, W, 3) float64 in the world (= robot base) frame,
@@ -184,6 +192,6 @@ class DepthCamera:
         d = depth.ravel()
         pts = self._rays_cam * d[:, None]
         R, t = self.pose_world[:3, :3], self.pose_world[:3, 3]
-        pts = pts @ R.T + t
+        pts = pts @ _rt(R) + t
         pts[d <= 0] = np.nan
         return pts.reshape(H, W, 3), gid
