@@ -89,6 +89,13 @@ def test_vectorised_contact_forces_equal_the_per_contact_loop(cone):
         cs = active_contacts(model, data)
         for a, b in zip(pad_contact_forces(model, data, H.pad_geoms, cs), ref):
             np.testing.assert_array_equal(a, b)
+        import ks_cli.sim.contacts as contacts_mod   # the few-contact path against the vectorised one
+        few, contacts_mod._FEW = contacts_mod._FEW, -1
+        vec = active_contacts(model, data)
+        contacts_mod._FEW = few
+        assert (cs.index, cs.pairs, cs.row) == (vec.index, vec.pairs, vec.row)
+        for a, b in ((cs.force, vec.force), (cs.normal, vec.normal), (cs.pos, vec.pos)):
+            np.testing.assert_array_equal(a, b)
         o_cs = object_contact_forces(model, data, ball, cs)
         assert o_cs.keys() == o_ref.keys()
         for g in o_ref:

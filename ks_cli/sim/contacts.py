@@ -24,12 +24,14 @@ per-call overhead, and it runs every control step.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import numpy as np
 
 _ELLIPTIC = 1   # mujoco.mjtCone.mjCONE_ELLIPTIC
 _COLS = np.arange(3)
+_FEW = 16   # up to this many contacts `active_contacts` runs in Python floats
 
 
 @dataclass(frozen=True)
@@ -47,6 +49,11 @@ class ContactState:
     normal: np.ndarray
     pos: np.ndarray
     row: dict[int, int]
+
+    @cached_property
+    def rows_l(self) -> tuple[list[list[float]], list[float], list[list[float]]]:
+        """``force``, ``normal`` and ``pos`` as Python lists (exact), made once for the consumers."""
+        return self.force.tolist(), self.normal.tolist(), self.pos.tolist()
 
     def touching(self, geoms: dict[int, int]) -> list[tuple[int, int, int, int, int]]:
         """The contacts with a geom of ``geoms`` (geom id -> slot): ``(contact index, geom1, geom2,
@@ -69,6 +76,8 @@ def active_contacts(model: Any, data: Any) -> ContactState:
     con = data.contact   # the state's ncon contacts
     addr = con.efc_address
     idx = [i for i, a in enumerate(addr.tolist()) if a >= 0]   # np.flatnonzero(addr >= 0), for a handful
+    if idx and len(idx) <= _FEW and int(model.opt.cone) == _ELLIPTIC:
+        return _few_elliptic(data, con, idx, addr)
     sel = np.array(idx, dtype=np.int64)
     if sel.size and int(model.opt.cone) == _ELLIPTIC:
         force, normal = _elliptic_forces(data, con, sel, addr[sel])
@@ -76,6 +85,25 @@ def active_contacts(model: Any, data: Any) -> ContactState:
         _, force, normal = contact_forces(model, data, sel, con)
     return ContactState(idx, list(map(tuple, con.geom[sel].tolist())), force, normal, con.pos[sel],
                         {i: j for j, i in enumerate(idx)})
+
+
+def _few_elliptic(data: Any, con: Any, idx: list[int], addr: np.ndarray) -> ContactState:
+    """`active_contacts` of a few contacts with elliptic cones: the first min(dim, 3) rows of each
+    contact's ``efc_force`` (the rest 0), gathered as Python floats, turned to the world by the one
+    stacked matmul of `_to_world` on operands of the same values and memory layout (so the same
+    numbers: the product's last bits depend on the layout), without the fancy-index gathers."""
+    a_l, dims = addr.tolist(), con.dim.tolist()
+    frames, geoms, pos = con.frame.tolist(), con.geom.tolist(), con.pos.tolist()
+    ef = data.efc_force
+    f3 = []
+    for i in idx:
+        a, d = a_l[i], min(dims[i], 3)
+        f3.append(ef[a:a + 3].tolist() if d == 3 else ef[a:a + d].tolist() + [0.0] * (3 - d))
+    f = np.array(f3, dtype=float)
+    R = np.array([frames[i] for i in idx], dtype=float).reshape(-1, 3, 3)
+    force = np.matmul(R.transpose(0, 2, 1), f[:, :, None])[:, :, 0]
+    return ContactState(idx, [tuple(geoms[i]) for i in idx], force, f[:, 0].copy(),
+                        np.array([pos[i] for i in idx], dtype=float), {i: j for j, i in enumerate(idx)})
 
 
 def contact_forces(model: Any, data: Any, index: np.ndarray | list[int] | None = None, con: Any = None

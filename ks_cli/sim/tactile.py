@@ -63,15 +63,18 @@ def pad_contact_forces(model: Any, data: Any, pad_geoms: np.ndarray, contacts: C
     point = data.geom_xpos[pad_geoms]   # a copy (fancy index)
     if not hits:
         return np.zeros((P, 3)), point, np.zeros(P, dtype=int)
-    rows = [contacts.row[h[0]] for h in hits]
-    f_on_geom2, normal, pos = contacts.force[rows], contacts.normal[rows], contacts.pos[rows].tolist()
+    row = contacts.row
+    f_all, n_all, p_all = contacts.rows_l
     # sums in Python floats over the few pad contacts, in contact order (the same IEEE operations
     # as numpy's element-wise ones, without their per-call cost)
     fsum = [[0.0, 0.0, 0.0] for _ in range(P)]
     psum = [[0.0, 0.0, 0.0] for _ in range(P)]
     ws = [0.0] * P
     cnt = [0] * P
-    for (_, _, _, k1, k2), f2, w, p in zip(hits, f_on_geom2.tolist(), np.abs(normal).tolist(), pos):
+    for h in hits:
+        k1, k2 = h[3], h[4]
+        r = row[h[0]]
+        f2, w, p = f_all[r], abs(n_all[r]), p_all[r]
         # a pad pushes with +f on geom2 when it is geom1, and receives +f when it is geom2
         for k, sign in ((k1, 1.0), (k2, -1.0)):
             if k >= 0:
@@ -81,10 +84,12 @@ def pad_contact_forces(model: Any, data: Any, pad_geoms: np.ndarray, contacts: C
                     pk[c] += w * p[c]
                 ws[k] += w
                 cnt[k] += 1
-    wsum = np.array(ws)
-    ok = wsum > 0
-    point[ok] = np.array(psum)[ok] / wsum[ok, None]
-    return np.array(fsum), point, np.array(cnt, dtype=int)
+    pt = point.tolist()
+    for k in range(P):   # the force-weighted mean point (numpy's element-wise division, per element)
+        if ws[k] > 0:
+            w = ws[k]
+            pt[k] = [psum[k][0] / w, psum[k][1] / w, psum[k][2] / w]
+    return np.array(fsum), np.array(pt, dtype=float).reshape(P, 3), np.array(cnt, dtype=int)
 
 
 def world_to_pad(data: Any, pad_geoms: np.ndarray, force_world: np.ndarray, pad_rot: np.ndarray | None = None
