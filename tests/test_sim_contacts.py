@@ -89,7 +89,7 @@ def test_vectorised_contact_forces_equal_the_per_contact_loop(cone):
         cs = active_contacts(model, data)
         for a, b in zip(pad_contact_forces(model, data, H.pad_geoms, cs), ref):
             np.testing.assert_array_equal(a, b)
-        import ks_cli.sim.contacts as contacts_mod   # the few-contact path against the vectorised one
+        import ks_cli.sim.contacts as contacts_mod  # the few-contact path against the vectorised one
         few, contacts_mod._FEW = contacts_mod._FEW, -1
         vec = active_contacts(model, data)
         contacts_mod._FEW = few
