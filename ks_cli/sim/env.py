@@ -22,6 +22,7 @@ use after the episode. The controller never calls `truth`.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -167,7 +168,10 @@ class Monitors:
         bad = (int(n[mujoco.mjtWarning.mjWARN_BADQPOS]) + int(n[mujoco.mjtWarning.mjWARN_BADQVEL])
                + int(n[mujoco.mjtWarning.mjWARN_BADQACC]))
         qvel = d.qvel
-        if bad or not (np.isfinite(d.qpos).all() and np.isfinite(qvel).all()) or np.abs(qvel).max() > 1e4:
+        # a NaN or inf anywhere makes the sums non-finite (a sum of finite states overflows only far
+        # beyond the velocity bound below, which flags it too)
+        finite = math.isfinite(float(np.add.reduce(d.qpos))) and math.isfinite(float(np.add.reduce(qvel)))
+        if bad or not finite or max(float(qvel.max()), -float(qvel.min())) > 1e4:
             raise EpisodeFailure("unstable", f"unstable simulation (non-finite or diverging state at t = {d.time:.3f} s)")
 
     def check_contacts(self, phase: str, pad_forces: tuple, contacts: Any = None) -> None:

@@ -8,13 +8,13 @@ hand alone) with extra fragments, compiles it and resolves its handles.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from ks_cli.config import HandConfig
-from ks_cli.control.fast_numpy import clip
 from ks_cli.errors import KsError
 from ks_cli.sim.mjcf import MjcfFragment, compile_mjcf
 from ks_cli.sim.robot import RobotLayout, hand_fragment, robot_fragment, robot_layout
@@ -181,9 +181,11 @@ class RobotHandles:
         if self.hand_actuation != "current":
             raise KsError("the hand has position servos: build it with hand_actuation='current' to drive currents")
         cur = np.asarray(current, dtype=float)
-        if cur.shape != self.hand_act.shape or not np.isfinite(cur).all():
+        vals = cur.tolist() if cur.shape == self.hand_act.shape else None
+        if vals is None or not all(map(math.isfinite, vals)):
             raise ValueError(f"expected {self.hand_act.size} finite currents, got {cur.shape}")
-        applied = clip(cur, -self.hand_current_max, self.hand_current_max)
+        # np.clip's numbers (minimum(maximum(I, -I_max), I_max)) in Python floats: a control-step path
+        applied = np.array([min(max(v, -m), m) for v, m in zip(vals, self.hand_current_max.tolist())], dtype=float)
         data.ctrl[self.hand_act] = applied
         return applied
 
