@@ -33,7 +33,6 @@ from typing import Any
 import numpy as np
 
 from ks_cli.config import HandConfig
-from ks_cli.control.fast_numpy import clip
 from ks_cli.control.kinematics import fingertip_frames_jacobian, hand_geometry
 from ks_cli.control.motor import (
     MotorParams,
@@ -70,6 +69,9 @@ class CurrentLaw:
         self._n_force = 0
         self.source = "network" if network is not None else "analytic"
         self._geom = hand_geometry(hand)
+        self._lower, self._upper = hand.lower.tolist(), hand.upper.tolist()
+        self._grasp_l, self._force_l = self.grasp_idx.tolist(), self.force_joints.tolist()
+        self._limit = params.current_limit.tolist()
         self._layers = None
         if network is not None and hasattr(network, "mlp_"):
             m = network.mlp_
@@ -124,28 +126,39 @@ class CurrentLaw:
         if touching[0] and touching[1:].any():       # anti-windup: integrate only while the pinch holds
             grip_err = float(target - self.grip_weights @ sensed)
             self.grip_correction = float(min(max(self.grip_correction + self.ki * grip_err * dt, -2.0), 2.0))
-        share = f_des / target if target > 1e-9 else np.zeros_like(f_des)
-        self.correction = self.grip_correction * share
-        f_cmd = np.maximum(f_des + self.correction, 0.0)
-        readings = np.zeros((5, 3))
-        readings[self.grasp_idx, 0] = f_cmd                 # pad frame: [normal, t1, t2]
-        th = clip(np.asarray(theta, dtype=float), self.hand.lower, self.hand.upper)
+        # Python floats from here on (a control-step path): numpy's element-wise operations in
+        # their order (np.maximum(x, 0), np.clip = minimum(maximum(.)), the same numbers); the dot
+        # products and the network's layers stay numpy (BLAS sums in another order)
+        fd = f_des.tolist()
+        share = [x / target for x in fd] if target > 1e-9 else [0.0] * len(fd)
+        gc = self.grip_correction
+        corr = [gc * x for x in share]
+        self.correction = np.array(corr, dtype=float)
+        f_cmd = [v if v > 0.0 else 0.0 for v in (a + b for a, b in zip(fd, corr))]
+        th_l = [min(max(t, lo), hi) for t, lo, hi in zip(np.asarray(theta, dtype=float).tolist(), self._lower, self._upper)]
+        th = np.array(th_l, dtype=float)
         self.checked_ = self.network is None or self._n_force % self.check_every == 0
         self._n_force += 1
         if self.checked_:   # the fallback, or the check beside the network (module docstring)
+            readings = np.zeros((5, 3))
+            readings[self.grasp_idx, 0] = f_cmd                 # pad frame: [normal, t1, t2]
             tips, jac = fingertip_frames_jacobian(self.hand, th, self._geom)   # one pass over the finger chains
             self.analytic_ = currents_from_forces(self.hand, th, readings_to_palm(self.hand, th, readings, frames=tips),
                                                   self.params, jacobian=jac)
         if self.network is not None:
-            # calibration_features(readings, th)'s row, stacked without its checks (a control-step path)
-            self.network_ = self.network_currents(np.concatenate((readings.reshape(15), th)))
+            # calibration_features(readings, th)'s row (readings (5, 3) flattened, then th), built directly
+            feats = [0.0] * 15
+            for k, p in enumerate(self._grasp_l):
+                feats[3 * p] = f_cmd[k]
+            self.network_ = self.network_currents(np.array(feats + th_l, dtype=float))
             from_force = self.network_
         else:
             from_force = self.analytic_
-        out = self.position(theta_ref, theta, theta_dot)
+        out = self.position(theta_ref, theta, theta_dot).tolist()
         # the grasping joints: the force currents plus a soft position loop (``impedance`` x the
         # gains) about ``theta_ref``, the posture on the object's surface, that keeps the fingers
         # from rolling around the object while the forces squeeze it
-        out[self.force_joints] = from_force[self.force_joints] + self.impedance * out[self.force_joints]
-        lim = self.params.current_limit
-        return clip(out, -lim, lim)
+        ff, imp = from_force.tolist(), self.impedance
+        for j in self._force_l:
+            out[j] = ff[j] + imp * out[j]
+        return np.array([min(max(v, -c), c) for v, c in zip(out, self._limit)], dtype=float)
