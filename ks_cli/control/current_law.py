@@ -33,7 +33,9 @@ from typing import Any
 import numpy as np
 
 from ks_cli.config import HandConfig
+from ks_cli.control.grasp import grip_weights as default_grip_weights
 from ks_cli.control.kinematics import fingertip_frames_jacobian, hand_geometry
+from ks_cli.control.mapping import FINGER_ORDER
 from ks_cli.control.motor import (
     MotorParams,
     currents_from_forces,
@@ -59,8 +61,9 @@ class CurrentLaw:
         self.contact_threshold = float(contact_threshold)
         self.correction = np.zeros(len(self.grasp_idx))   # N per pad: grip_correction x the pads' shares
         self.grip_correction = 0.0                          # N of grip force, the integral of the grip error
-        n = len(self.grasp_idx)
-        self.grip_weights = np.full(n, 0.5) if grip_weights is None else np.asarray(grip_weights, dtype=float)
+        if grip_weights is None:   # the grip force of the grasp's fingers (`grasp.grip_weights`)
+            grip_weights = default_grip_weights([FINGER_ORDER[int(i)] for i in self.grasp_idx])
+        self.grip_weights = np.asarray(grip_weights, dtype=float)
         self.analytic_ = np.zeros(hand.n_joints)
         self.network_ = np.zeros(hand.n_joints)
         self.force_error_ = np.zeros(len(self.grasp_idx))
