@@ -350,9 +350,7 @@ class SimEnv:
         mujoco.mj_comPos(self.model, dk)
         site = self.h.palm_site
         mujoco.mj_jacSite(self.model, dk, self._jp, self._jr, site)
-        # np.vstack's numbers and memory layout: the integer-array column index of the arm's dofs gave
-        # Fortran-ordered blocks and a Fortran-ordered J, and a matmul's last bit depends on the layout
-        cols = self._arm_cols
+        cols = self._arm_cols   # Fortran order, as the integer-array column gathers gave (a matmul's bits follow it)
         J = np.empty((6, self._n_arm), order="F")
         J[:3] = self._jp[:, cols]
         J[3:] = self._jr[:, cols]
