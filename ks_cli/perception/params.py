@@ -52,6 +52,8 @@ class PerceptionParams:
         before the convexity merge [--smoothness].
     stride : organised (H, W, 3) input only: keep every ``stride``-th pixel along both image
         axes before the voxel grid (1 = all) [--stride].
+    reuse_split : with ``previous`` (a stream): the clusters that did not change keep the
+        previous frame's split instead of being split again (`temporal`; library only).
     seed : seeds Open3D's RANSAC [--seed].
     """
 
@@ -84,6 +86,7 @@ class PerceptionParams:
     concavity_tolerance_deg: float = 10.0
     smoothness_deg: float = 13.0
     stride: int = 2
+    reuse_split: bool = True
     seed: int = 0
 
     def __post_init__(self) -> None:

@@ -13,12 +13,13 @@ truth (training samples, held-out evaluation) are `evaluation`.
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import numpy as np
 
 from ks_cli.errors import KsError
 from ks_cli.perception.classifier import UNLABELLED, ClusterClassifier
-from ks_cli.perception.clustering import euclidean_clusters
+from ks_cli.perception.clustering import euclidean_clusters, rank_clusters
 from ks_cli.perception.features import FEATURE_NAMES, FEATURE_SET, cluster_features
 from ks_cli.perception.grid_clustering import organised_clusters
 from ks_cli.perception.params import OBJECT_RULES, PerceptionParams
@@ -27,6 +28,7 @@ from ks_cli.perception.result import PerceivedObject, PerceptionResult
 from ks_cli.perception.segmentation import peel_planes
 from ks_cli.perception.splitting import split_clusters_two_grids
 from ks_cli.perception.support import above_table_mask, choose_table, infer_up
+from ks_cli.perception.temporal import SplitMemory, remember, reuse_split
 from ks_cli.perception.voxel import crop, voxel_down_sample
 
 __all__ = ["OBJECT_RULES", "PerceivedObject", "PerceptionParams", "PerceptionResult", "check_rigid", "perceive"]
@@ -132,7 +134,10 @@ def perceive(
     previous : the result of the previous frame of the same camera (camera-rate use): its planes
         seed this frame's plane peeling and are reused without RANSAC while they still fit
         (`segmentation.peel_planes`, ``seeds``); the first frame (None) searches them by RANSAC.
-        ``res.n_planes_reused`` tells how many were reused.
+        ``res.n_planes_reused`` tells how many were reused. With ``params.reuse_split`` (the
+        default) the Euclidean clusters that did not change keep the previous frame's split
+        (`temporal.reuse_split`) and only the others are split again; ``res.n_splits_reused``
+        tells how many.
 
     Returns
     -------
@@ -215,11 +220,23 @@ def perceive(
                                  params.max_cluster_size)
     timings["cluster"] = time.perf_counter() - t
     t = time.perf_counter()
+    memory, n_split_reused = None, 0
     if params.split and lab.size:
-        lab = split_clusters_two_grids(cloud[idx], lab, vp, cell=params.split_cell,
-                             concavity_tolerance_deg=params.concavity_tolerance_deg,
-                             smoothness_deg=params.smoothness_deg,
-                             min_size=params.min_cluster_size, table=table.coefficients)
+        pts_c = cloud[idx]
+
+        def split(points: np.ndarray, labels: np.ndarray) -> np.ndarray:
+            return split_clusters_two_grids(points, labels, vp, cell=params.split_cell,
+                                            concavity_tolerance_deg=params.concavity_tolerance_deg,
+                                            smoothness_deg=params.smoothness_deg,
+                                            min_size=params.min_cluster_size, table=table.coefficients)
+
+        prev_mem = getattr(previous, "split_memory", None) if params.reuse_split else None
+        euclid = lab
+        if prev_mem is not None and prev_mem.voxel == float(params.voxel_size):
+            lab, n_split_reused = _split_reusing(pts_c, euclid, prev_mem, split, params.min_cluster_size)
+        else:
+            lab = split(pts_c, euclid)
+        memory = remember(pts_c, euclid, lab, params.voxel_size)
     timings["split"] = time.perf_counter() - t
     cluster_labels = np.full(len(cloud), -1, dtype=np.int64)
     cluster_labels[idx] = lab
@@ -266,7 +283,27 @@ def perceive(
                             _n_dropped_invalid=n_invalid, n_cropped=n_cropped, timings=timings, warnings=warnings,
                             input_index=input_index, cell_of=cell_of, input_shape=grid,
                             _input=points if grid is not None and int(params.stride) > 1 else None,
-                            _link=params.cluster_tolerance, _stride=int(params.stride), n_planes_reused=n_reused)
+                            _link=params.cluster_tolerance, _stride=int(params.stride), n_planes_reused=n_reused,
+                            split_memory=memory, n_splits_reused=n_split_reused)
+
+
+def _split_reusing(points: np.ndarray, euclid: np.ndarray, memory: SplitMemory, split: Any,
+                   min_size: int) -> tuple[np.ndarray, int]:
+    """The split of a stream's frame: the unchanged clusters keep the previous frame's objects
+    (`temporal.reuse_split`), the others are split anew (``split(points, labels)``: the splitting
+    of a cluster does not depend on the other clusters); then every object is ranked by size.
+    Returns the labels and how many clusters were reused."""
+    pieces, fresh = reuse_split(points, euclid, memory)
+    todo = (euclid >= 0) & fresh[np.maximum(euclid, 0)]
+    if todo.any():
+        sub = split(points[todo], euclid[todo])
+        base = int(pieces.max()) + 1 if pieces.size else 0
+        pieces[todo] = np.where(sub >= 0, sub + max(base, 0), -1)
+    out = np.full(len(points), -1, dtype=np.int64)
+    sel = pieces >= 0
+    if sel.any():
+        out[sel] = rank_clusters(pieces[sel], min_size)
+    return out, int((~fresh).sum())
 
 
 def _prior_radius(label: str) -> float | None:

@@ -83,6 +83,8 @@ class PerceptionResult:
     _input: np.ndarray | None = field(default=None, repr=False)
     _link: float = 0.012
     _stride: int = 1
+    split_memory: Any = field(default=None, repr=False)
+    n_splits_reused: int = 0
 
     @property
     def table(self) -> Plane:

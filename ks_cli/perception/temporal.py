@@ -1,0 +1,154 @@
+"""Camera-rate streams: the previous frame's splitting reused for the clusters that did not change.
+
+At camera rate the same camera sees the same tabletop 30 times a second. The splitting of
+touching and stacked objects (`ks_cli.perception.splitting`, the costliest stage on a cluttered
+frame) is the same as one frame ago for every Euclidean cluster (Eq. 5) that did not change:
+`reuse_split` recognises those clusters and carries the previous frame's pieces over to them, so
+that only new or changed clusters are split again. (The plane seeds of `segmentation.peel_planes`
+are the same idea for the table.)
+
+A frame leaves a `SplitMemory`: the voxel cells of its clustered points (cell keys of the
+frame-anchored voxel grid, `cell_keys`), each with its Euclidean cluster and its object. For the
+next frame's cluster ``c``:
+
+* its cells are looked up in the memory, a cell not found there also through its 26
+  neighbours, nearest first (sensor noise moves a surface point into the next cell: on the real
+  mOSD frames with a fresh depth noise of the camera model, ~66 % of the cells are found as they
+  are, all but ~0.1 % among the neighbours);
+* ``c`` is *unchanged* when at least ``min_found`` of its cells are found, at least
+  ``min_purity`` of those belong to one previous cluster ``p``, its size is within ``size_tol``
+  of ``p``'s, and no other cluster of this frame claims ``p``. An object added to a pile, taken
+  away or pushed changes its cluster's size or its cells, and the cluster is split anew;
+* an unchanged cluster's points take the object of their (or the neighbour) cell; the few points
+  without one take the object of the nearest found point of the same cluster.
+
+Pieces smaller than the splitting's ``min_size`` are dropped as a fresh split drops them, and the
+objects are ranked by size as always. Reusing a split keeps the objects' boundaries stable from
+frame to frame (the split of a frame is not re-decided by each frame's noise); the first frame,
+and any frame without ``previous``, splits every cluster.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+_OFF = 1 << 20                      # cell indices within +-2**20 cells (4 km at 4 mm) fit 21 bits
+# the 26 neighbour cells, nearest first (6 faces, 12 edges, 8 corners)
+_NEIGHBOURS = sorted(((a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1) if (a, b, c) != (0, 0, 0)),
+                     key=lambda d: abs(d[0]) + abs(d[1]) + abs(d[2]))
+
+
+def cell_keys(points: np.ndarray, voxel: float) -> np.ndarray:
+    """One int64 key per point: its cell ``floor(p / voxel)`` of the frame-anchored grid
+    (`voxel.voxel_down_sample`'s cells), 21 bits per axis."""
+    ijk = np.floor(np.asarray(points, dtype=float) / float(voxel)).astype(np.int64) + _OFF
+    return (ijk[:, 0] << 42) | (ijk[:, 1] << 21) | ijk[:, 2]
+
+
+def _face_offset(d: tuple[int, int, int]) -> int:
+    return (d[0] << 42) + (d[1] << 21) + d[2]
+
+
+@dataclass(frozen=True)
+class SplitMemory:
+    """What a frame's splitting leaves for the next frame (module docstring).
+
+    ``keys`` (K,) sorted cell keys of the clustered points, ``cluster`` (K,) their Euclidean
+    cluster, ``piece`` (K,) their object (-1: dropped), ``sizes`` (C,) cells per cluster,
+    ``voxel`` the grid's cell (m)."""
+
+    keys: np.ndarray
+    cluster: np.ndarray
+    piece: np.ndarray
+    sizes: np.ndarray
+    voxel: float
+
+
+def remember(points: np.ndarray, clusters: np.ndarray, pieces: np.ndarray, voxel: float) -> SplitMemory:
+    """The `SplitMemory` of a frame: its clustered points (M, 3) (one per voxel cell), their
+    Euclidean clusters (M,) (>= 0) and their objects after splitting (M,) (-1 dropped)."""
+    clusters = np.asarray(clusters, dtype=np.int64)
+    keep = clusters >= 0   # points of no cluster (too small, too large) are not remembered
+    keys = cell_keys(np.asarray(points, dtype=float)[keep], voxel)
+    order = np.argsort(keys, kind="stable")
+    cl = clusters[keep][order]
+    sizes = np.bincount(cl, minlength=int(cl.max()) + 1 if cl.size else 0)
+    return SplitMemory(keys[order], cl, np.asarray(pieces, dtype=np.int64)[keep][order], sizes, float(voxel))
+
+
+def _lookup(memory: SplitMemory, keys: np.ndarray) -> np.ndarray:
+    """Row of each key in the memory (-1: absent)."""
+    if memory.keys.size == 0:
+        return np.full(keys.size, -1, dtype=np.int64)
+    pos = np.minimum(np.searchsorted(memory.keys, keys), memory.keys.size - 1)
+    return np.where(memory.keys[pos] == keys, pos, -1)
+
+
+def reuse_split(points: np.ndarray, clusters: np.ndarray, memory: SplitMemory, *, min_found: float = 0.5,
+                min_purity: float = 0.9, size_tol: float = 0.25) -> tuple[np.ndarray, np.ndarray]:
+    """The previous frame's objects for this frame's unchanged clusters (module docstring).
+
+    Parameters
+    ----------
+    points : (M, 3) m, this frame's clustered points (one per voxel cell of ``memory.voxel``).
+    clusters : (M,) their Euclidean clusters 0 .. C - 1 (-1: in no cluster; stays -1).
+    memory : the previous frame's `SplitMemory`.
+
+    Returns
+    -------
+    pieces : (M,) int64, the previous frame's object of each point of an unchanged cluster
+        (-1 there: dropped), -1 elsewhere.
+    fresh : (C,) bool, the clusters to split anew.
+    """
+    clusters = np.asarray(clusters, dtype=np.int64)
+    C = int(clusters.max()) + 1 if clusters.size else 0
+    pieces = np.full(clusters.size, -1, dtype=np.int64)
+    fresh = np.ones(C, dtype=bool)
+    if C == 0 or memory.keys.size == 0:
+        return pieces, fresh
+    keys = cell_keys(points, memory.voxel)
+    row = _lookup(memory, keys)
+    row[clusters < 0] = -1
+    member = clusters >= 0
+    miss = np.flatnonzero((row < 0) & member)
+    for d in _NEIGHBOURS:   # a cell not found: its neighbours, nearest first (noise moved the surface point)
+        if miss.size == 0:
+            break
+        r = _lookup(memory, keys[miss] + _face_offset(d))
+        hit = r >= 0
+        row[miss[hit]] = r[hit]
+        miss = miss[~hit]
+    found = row >= 0
+    n_c = np.bincount(clusters[member], minlength=C)
+    f_c = np.bincount(clusters[found], minlength=C)
+    P = int(memory.sizes.size)
+    prev = memory.cluster[row[found]]
+    pair = np.bincount(clusters[found] * P + prev, minlength=C * P).reshape(C, P)
+    best = pair.argmax(axis=1)
+    purity = pair[np.arange(C), best]
+    size_p = memory.sizes[best]
+    ok = (f_c >= min_found * n_c) & (purity >= min_purity * np.maximum(f_c, 1)) & \
+        (np.abs(n_c - size_p) <= size_tol * size_p) & (f_c > 0)
+    claims = np.bincount(best[ok], minlength=P)
+    ok &= claims[best] == 1   # a previous cluster claimed by two clusters of this frame split apart
+    fresh = ~ok
+    take = member & ok[np.maximum(clusters, 0)]
+    have = take & found
+    pieces[have] = memory.piece[row[have]]
+    rest = np.flatnonzero(take & ~found)
+    if rest.size:   # the few left (no cell within one of theirs): the nearest found point of the cluster
+        src = np.flatnonzero(have)
+        if src.size and rest.size > 64:
+            _, j = cKDTree(points[src]).query(points[rest])
+            same = clusters[src[j]] == clusters[rest]
+            pieces[rest[same]] = pieces[src[j[same]]]
+        elif src.size:
+            for r in rest.tolist():
+                cand = src[clusters[src] == clusters[r]]
+                if cand.size:
+                    dv = points[cand] - points[r]
+                    pieces[r] = pieces[cand[int(np.argmin(np.einsum("ij,ij->i", dv, dv)))]]
+    return pieces, fresh
