@@ -55,6 +55,8 @@ class PerceptionParams:
         of ``split_cell`` as for unorganised input [--split-tile].
     stride : organised (H, W, 3) input only: keep every ``stride``-th pixel along both image
         axes before the voxel grid (1 = all) [--stride].
+    reuse_split : with ``previous`` (a stream): the clusters that did not change keep the
+        previous frame's split instead of being split again (`temporal`; library only).
     seed : seeds Open3D's RANSAC [--seed].
     """
 
@@ -88,6 +90,7 @@ class PerceptionParams:
     smoothness_deg: float = 15.0
     split_tile: int = 4
     stride: int = 2
+    reuse_split: bool = True
     seed: int = 0
 
     def __post_init__(self) -> None:
