@@ -114,10 +114,11 @@ def test_a_stream_reuses_the_split_of_unchanged_clusters_with_the_same_objects()
 
 def test_a_noisy_stream_of_the_cluttered_mosd_scene_keeps_the_iou_target(real_clouds_dir):
     """mOSD test55 (14 objects in clutter) as a stream: the recorded frame, then frames with fresh
-    depth noise of the camera model (`ks_cli.world.camera.DepthNoise`: 0.5 mm + 1.5 mm/m^2 z^2
-    along the ray). Most clusters keep their split, and >= 80 % of the objects stay at IoU >= 0.5."""
+    depth noise of the camera model (`ks_cli.world.camera.next_frame`: 0.5 mm + 1.5 mm/m^2 z^2
+    along the ray, 1 mm depth steps, 0.2 % dropout). Most clusters keep their split, and >= 80 %
+    of the objects stay at IoU >= 0.5."""
     from ks_cli.perception.io import read_cloud, read_pcd_field
-    from ks_cli.world.camera import DepthNoise
+    from ks_cli.world.camera import DepthNoise, next_frame
 
     path = real_clouds_dir / "mosd_test55.pcd"
     org = read_cloud(path).organised()
@@ -128,10 +129,7 @@ def test_a_noisy_stream_of_the_cluttered_mosd_scene_keeps_the_iou_target(real_cl
     params = PerceptionParams(up=None)
     res = perceive(org, params)
     for _ in range(4):
-        z = org[..., 2]
-        sigma = nz.sigma0 + nz.sigma_z2 * z * z
-        scale = 1.0 + sigma * rng.standard_normal(z.shape) / np.where(np.isfinite(z) & (z != 0), z, 1.0)
-        res = perceive(org * scale[..., None], params, previous=res)
+        res = perceive(next_frame(org, nz, rng), params, previous=res)
         assert res.n_splits_reused >= 0.8 * int(res.split_memory.sizes.size)
     labels = res.point_labels()
     ious = []
@@ -140,3 +138,30 @@ def test_a_noisy_stream_of_the_cluttered_mosd_scene_keeps_the_iou_target(real_cl
         cands = [j for j in np.unique(labels[t]) if j >= 0]
         ious.append(max(((labels == j) & t).sum() / ((labels == j) | t).sum() for j in cands) if cands else 0.0)
     assert np.mean(np.asarray(ious) >= 0.5) >= 0.8
+
+
+def test_next_frame_moves_each_pixel_along_its_ray_by_the_noise_model():
+    from ks_cli.world.camera import DepthNoise, next_frame
+
+    rng = np.random.default_rng(4)
+    H, W = 60, 80
+    X, Y = np.meshgrid(np.linspace(-0.4, 0.4, W), np.linspace(-0.3, 0.3, H))
+    d = np.stack([X, Y, np.ones((H, W))], axis=-1)
+    org = d * 1.2                                   # a wall 1.2 m away
+    org[0, 0] = np.nan
+    nz = DepthNoise(quantisation=0.0, random_dropout=0.0)
+    out = next_frame(org, nz, rng)
+    ok = np.isfinite(out[..., 2])
+    assert not ok[0, 0] and ok.sum() == H * W - 1
+    # along the ray: the direction is kept
+    u = org[ok] / np.linalg.norm(org[ok], axis=1, keepdims=True)
+    v = out[ok] / np.linalg.norm(out[ok], axis=1, keepdims=True)
+    np.testing.assert_allclose(u, v, atol=1e-12)
+    dz = out[..., 2][ok] - 1.2
+    assert abs(dz.std() - (nz.sigma0 + nz.sigma_z2 * 1.44)) < 0.1 * (nz.sigma0 + nz.sigma_z2 * 1.44)
+    q = next_frame(org, DepthNoise(random_dropout=0.2), np.random.default_rng(5))
+    assert 0.15 < np.isnan(q[..., 2]).mean() < 0.25
+    z = q[..., 2][np.isfinite(q[..., 2])]
+    np.testing.assert_allclose(z, np.round(z / 0.001) * 0.001, atol=1e-9)   # quantised depth
+    with pytest.raises(ValueError):
+        next_frame(org.reshape(-1, 3), nz, rng)

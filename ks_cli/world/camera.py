@@ -111,3 +111,28 @@ def depth_to_points(depth: np.ndarray, intr: Intrinsics, pose_world: np.ndarray 
     if pose_world is not None:
         pts = pts @ pose_world[:3, :3].T + pose_world[:3, 3]
     return pts
+
+
+def next_frame(organised: np.ndarray, noise: DepthNoise, rng: np.random.Generator) -> np.ndarray:
+    """A stream's next frame of a recorded organised cloud (H, W, 3) in the sensor frame (the
+    optical axis z, rays from the origin): each pixel's depth ``z`` moves along its ray by fresh
+    noise ``N(0, sigma0 + sigma_z2 z^2)`` and is quantised to ``noise.quantisation`` when that is
+    set; a fraction ``noise.random_dropout`` of the pixels returns nothing (NaN). What a static
+    camera looking at a static scene delivers frame after frame, to measure and test camera-rate
+    (``previous=``) perception on single recorded frames. (The recorded frame carries its own
+    sensor noise already, so the next frame is noisier than a real one.)"""
+    org = np.asarray(organised, dtype=float)
+    if org.ndim != 3 or org.shape[2] != 3:
+        raise ValueError(f"expected an organised (H, W, 3) cloud, got shape {org.shape}")
+    z = org[..., 2]
+    ok = np.isfinite(z) & (z > 0)
+    zs = np.where(ok, z, 1.0)
+    z_new = zs + (noise.sigma0 + noise.sigma_z2 * zs * zs) * rng.standard_normal(z.shape)
+    if noise.quantisation > 0:
+        z_new = np.round(z_new / noise.quantisation) * noise.quantisation
+    out = org * (z_new / zs)[..., None]
+    drop = ~ok | (z_new <= 0)
+    if noise.random_dropout > 0:
+        drop |= rng.random(z.shape) < noise.random_dropout
+    out[drop] = np.nan
+    return out
