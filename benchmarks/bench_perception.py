@@ -6,7 +6,10 @@ interleaved in the same run.
 For every frame it prints:
 * ``perceive`` on the organised (H, W, 3) array (the camera-rate path: stride 2 in image space,
   then the voxel grid), per stage, with the splitting step's cost, cold (a first frame) and in
-  the steady state of a stream (``previous=`` the last frame's result: planes reused while they fit);
+  the steady state of a stream (each round's frame a new capture: the recorded frame with fresh
+  depth noise of the camera model along its rays (`ks_cli.world.camera.next_frame`), the rendered
+  scene captured again; ``previous=`` the last frame's result: planes reused while they fit, the
+  split of unchanged clusters carried over);
 * ``perceive`` on the same points as an unorganised (N, 3) cloud (the path of other inputs);
 * the organised frame with the splitting on 3-D cells (``split_tile=0``, the earlier default)
   instead of image tiles, in the same rounds: splitting and frame time, both ratios;
@@ -63,7 +66,7 @@ def rendered_frame(seed: int = 3):
     mujoco.mj_forward(model, data)
     cam = DepthCamera(model, cfg.intrinsics, pose, DepthNoise(), seed=seed)
     org, _ = cam.capture_organised(data)
-    return org, pose[:3, 3]
+    return org, pose[:3, 3], lambda _rng: cam.capture_organised(data)[0]   # each capture: fresh sensor noise
 
 
 def real_frame(name: str) -> np.ndarray:
@@ -71,15 +74,26 @@ def real_frame(name: str) -> np.ndarray:
     return t.point["positions"].numpy().astype(np.float64).reshape(480, 640, 3)
 
 
-def frames() -> list[tuple[str, np.ndarray, PerceptionParams, np.ndarray | None]]:
+def _recorded_stream(org: np.ndarray):
+    """A static camera's next frames of a recorded frame: fresh depth noise of the camera model
+    along the rays, 1 mm depth steps, 0.2 % dropout (`ks_cli.world.camera.next_frame`)."""
+    from ks_cli.world.camera import DepthNoise, next_frame
+
+    return lambda rng: next_frame(org, DepthNoise(), rng)
+
+
+def frames() -> list[tuple[str, np.ndarray, PerceptionParams, np.ndarray | None, object]]:
+    """(name, organised frame, params, viewpoint, the stream's next frame ``fn(rng)``)."""
     out = []
     if REAL.is_dir():
-        out.append(("PCL milk scene", real_frame("pcl_milk_cartoon_all_small_clorox.pcd"),
-                    PerceptionParams(up=None, crop_box=(-1, -1, 0, 1, 1, 1.2)), None))
+        milk = real_frame("pcl_milk_cartoon_all_small_clorox.pcd")
+        out.append(("PCL milk scene", milk, PerceptionParams(up=None, crop_box=(-1, -1, 0, 1, 1, 1.2)), None,
+                    _recorded_stream(milk)))
         for n in ("mosd_test0", "mosd_test13", "mosd_test39", "mosd_test16", "mosd_test45", "mosd_test55"):
-            out.append((f"mOSD {n[5:]}", real_frame(f"{n}.pcd"), PerceptionParams(up=None), None))
-    org, vp = rendered_frame()
-    out.append(("rendered scene", org, PerceptionParams(), vp))
+            org = real_frame(f"{n}.pcd")
+            out.append((f"mOSD {n[5:]}", org, PerceptionParams(up=None), None, _recorded_stream(org)))
+    org, vp, stream = rendered_frame()
+    out.append(("rendered scene", org, PerceptionParams(), vp, stream))
     return out
 
 
@@ -129,15 +143,17 @@ def full_resolution(points: np.ndarray, p: PerceptionParams, vp: np.ndarray) -> 
     return time.perf_counter() - t0
 
 
-def bench_frame(name, org, params, vp, rounds, full_repeat) -> dict:
+def bench_frame(name, org, params, vp, stream, rounds, full_repeat) -> dict:
     flat = org.reshape(-1, 3)
     kw = {} if vp is None else {"viewpoint": vp}
     prev = perceive(org, params, **kw)   # warm-up (first-call costs); the steady state's first previous frame
     plain_open3d(org, params)  # warm-up (thread pools, first-call costs)
     ours, ours_flat, plain, n_plain, cpu_ours, cpu_plain = [], [], [], 0, [], []
     steady, cpu_steady, cells = [], [], []
+    rng = np.random.default_rng(0)
+    nexts = [stream(rng) for _ in range(rounds)]   # the stream's frames, made outside the timing
     p_cells = PerceptionParams(**{**params.to_dict(), "crop_box": params.crop_box, "up": params.up, "split_tile": 0})
-    for _ in range(rounds):
+    for i in range(rounds):
         c0 = time.process_time()
         ours.append(perceive(org, params, **kw))  # cold: a first frame, nothing reused
         c1 = time.process_time()
@@ -146,7 +162,7 @@ def bench_frame(name, org, params, vp, rounds, full_repeat) -> dict:
         cpu_plain.append(time.process_time() - c1)
         plain.append(dt)
         c2 = time.process_time()
-        prev = perceive(org, params, previous=prev, **kw)  # steady state: the stream's previous frame given
+        prev = perceive(nexts[i], params, previous=prev, **kw)  # steady state: the next frame, the last result given
         cpu_steady.append(time.process_time() - c2)
         steady.append(prev)
         ours_flat.append(perceive(flat, params, **kw).timings["total"])
@@ -170,6 +186,9 @@ def bench_frame(name, org, params, vp, rounds, full_repeat) -> dict:
         "steady_s": {k: float(np.median([r.timings[k] for r in steady])) for k in steady[0].timings},
         "steady_cpu_s": float(np.median(cpu_steady)), "steady_cpu_fastest_s": float(min(cpu_steady)),
         "steady_planes_reused": int(steady[-1].n_planes_reused),
+        "steady_splits_reused": float(np.mean([r.n_splits_reused for r in steady])),
+        "steady_n_clusters": float(np.mean([0 if r.split_memory is None else r.split_memory.sizes.size
+                                             for r in steady])),
         "perceive_unorganised_s": float(np.median(ours_flat)),
         "plain_open3d_s": float(np.median(plain)), "full_resolution_s": float(np.median(ref)),
         "ratio_vs_plain": float(np.median(plain)) / med["total"],
@@ -207,7 +226,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"      process CPU: median {r['perceive_cpu_s'] * 1e3:.1f} ms = {1.0 / r['perceive_cpu_s']:.1f} fps, "
               f"fastest {r['perceive_cpu_fastest_s'] * 1e3:.1f} ms = {1.0 / r['perceive_cpu_fastest_s']:.1f} fps")
         st = r["steady_s"]
-        print(f"  perceive, steady state (previous= the last frame, {r['steady_planes_reused']} planes reused) "
+        print(f"  perceive, steady state (a stream: each round's frame with fresh sensor noise, previous= the "
+              f"last result; {r['steady_planes_reused']} planes, {r['steady_splits_reused']:.1f} of "
+              f"{r['steady_n_clusters']:.1f} cluster splits reused) "
               f"{st['total'] * 1e3:7.1f} ms  {1.0 / st['total']:6.1f} fps; process CPU median "
               f"{r['steady_cpu_s'] * 1e3:.1f} ms = {1.0 / r['steady_cpu_s']:.1f} fps, fastest "
               f"{r['steady_cpu_fastest_s'] * 1e3:.1f} ms = {1.0 / r['steady_cpu_fastest_s']:.1f} fps")

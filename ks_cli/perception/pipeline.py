@@ -243,7 +243,8 @@ def perceive(
             lab, n_split_reused = _split_reusing(pts_c, euclid, prev_mem, split, params.min_cluster_size)
         else:
             lab = split(euclid)
-        memory = remember(pts_c, euclid, lab, params.voxel_size)
+        # the memory is keyed by voxel cells: without a voxel grid (voxel_size 0) there is none
+        memory = remember(pts_c, euclid, lab, params.voxel_size) if params.voxel_size > 0 else None
     timings["split"] = time.perf_counter() - t
     cluster_labels = np.full(len(cloud), -1, dtype=np.int64)
     cluster_labels[idx] = lab
