@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -61,7 +62,7 @@ def test_ray_casting_in_threads_gives_the_same_image(world, threads):
         d1, g1 = one.render(data)
         dk, gk = many.render(data)
         assert np.array_equal(d1, dk) and np.array_equal(g1, gk)
-        assert np.array_equal(one._normal, many._normal)
+        assert np.array_equal(one._rays(1).normal, many._rays(1).normal)
         assert (d1 > 0).sum() > 1000
     assert len(many._copies) == threads - 1
 
@@ -69,3 +70,35 @@ def test_ray_casting_in_threads_gives_the_same_image(world, threads):
 def test_camera_threads_must_be_positive(world):
     with pytest.raises(ValueError, match="threads"):
         DepthCamera(world[0], threads=0)
+
+
+def test_strided_capture_casts_exactly_the_pixels_the_decimation_keeps():
+    """``capture_organised(data, stride=2)`` casts every 2nd pixel per axis: without noise they are
+    the full capture's pixels bit for bit, the others NaN, and `perceive` with stride 2 finds the
+    same objects in both."""
+    from ks_cli.perception.pipeline import PerceptionParams, perceive
+    from ks_cli.sim.scenes import SceneConfig, random_scene
+    from ks_cli.sim.world import build_world_xml
+
+    rng = np.random.default_rng(2)
+    cfg = SceneConfig(n_objects=(3, 3))
+    placements, pose = random_scene(rng, cfg)
+    model = mujoco.MjModel.from_xml_string(build_world_xml(placements, []))
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    cam = DepthCamera(model, cfg.intrinsics, pose, DepthNoise.none(), seed=0)
+    full, gfull = cam.capture_organised(data)
+    half, ghalf = cam.capture_organised(data, stride=2)
+    assert half.shape == full.shape and ghalf.shape == gfull.shape
+    np.testing.assert_array_equal(half[::2, ::2], full[::2, ::2])
+    np.testing.assert_array_equal(ghalf[::2, ::2], gfull[::2, ::2])
+    mask = np.ones(full.shape[:2], dtype=bool)
+    mask[::2, ::2] = False
+    assert np.isnan(half[mask]).all() and (ghalf[mask] == -1).all()
+    params = PerceptionParams(stride=2)
+    a, b = perceive(full, params, viewpoint=pose[:3, 3]), perceive(half, params, viewpoint=pose[:3, 3])
+    assert len(a.objects) == len(b.objects) == 3
+    for oa, ob in zip(a.objects, b.objects):
+        np.testing.assert_array_equal(oa.centroid, ob.centroid)
+    with pytest.raises(ValueError):
+        cam.capture_organised(data, stride=0)

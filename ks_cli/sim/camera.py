@@ -11,6 +11,7 @@ in a task world the arm and hand occlude the scene and appear in the cloud, as o
 from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -28,6 +29,23 @@ def _rt(R: np.ndarray) -> np.ndarray:
     rays); with a contiguous copy it goes to BLAS (~1.5 ms) with the same numbers (the same three
     products and two sums per element; checked on every task frame by the episode hashes)."""
     return np.ascontiguousarray(np.asarray(R, dtype=float).T)
+
+
+@dataclass
+class _RaySet:
+    """The pixels one `DepthCamera.render` casts: an (h, w) grid, their indices into the full
+    image (None: all), unit rays, the rays' axis cosines and camera-frame rays, and the
+    ``mj_multiRay`` result buffers (geom id, distance, normal)."""
+
+    h: int
+    w: int
+    idx: np.ndarray | None
+    unit: np.ndarray
+    cos: np.ndarray
+    rays: np.ndarray
+    geomid: np.ndarray
+    dist: np.ndarray
+    normal: np.ndarray
 
 
 class DepthCamera:
@@ -66,34 +84,56 @@ class DepthCamera:
         norm = np.linalg.norm(self._rays_cam, axis=1)
         self._unit_cam = self._rays_cam / norm[:, None]
         self._cos_axis = 1.0 / norm  # z-component of each unit ray
-        n = intrinsics.width * intrinsics.height
-        self._geomid = np.zeros(n, dtype=np.int32)
-        self._dist = np.zeros(n, dtype=np.float64)
-        self._normal = np.zeros(3 * n, dtype=np.float64)
+        self._raysets: dict[int, _RaySet] = {}
         self.threads = int(threads)
         self._copies: list = []   # MjData copies, one per extra thread (`_cast`)
 
     def set_pose(self, pose_world: np.ndarray) -> None:
         self.pose_world = np.asarray(pose_world, dtype=float)
 
-    def render(self, data) -> tuple[np.ndarray, np.ndarray]:
+    def _rays(self, stride: int) -> _RaySet:
+        """The pixels cast at ``stride`` (every ``stride``-th row and column; 1 = all) with their
+        rays and result buffers, made once per stride."""
+        stride = int(stride)
+        if stride < 1:
+            raise ValueError(f"DepthCamera stride must be >= 1, got {stride}")
+        rs = self._raysets.get(stride)
+        if rs is None:
+            H, W = self.intrinsics.height, self.intrinsics.width
+            if stride == 1:
+                idx, unit, cos, rays = None, self._unit_cam, self._cos_axis, self._rays_cam
+                h, w = H, W
+            else:
+                rows, cols = np.arange(0, H, stride), np.arange(0, W, stride)
+                h, w = rows.size, cols.size
+                idx = (rows[:, None] * W + cols[None, :]).ravel()
+                unit, cos, rays = self._unit_cam[idx], self._cos_axis[idx], self._rays_cam[idx]
+            n = h * w
+            rs = _RaySet(h, w, idx, unit, cos, rays, np.zeros(n, dtype=np.int32), np.zeros(n),
+                         np.zeros(3 * n))
+            self._raysets[stride] = rs
+        return rs
+
+    def render(self, data, stride: int = 1) -> tuple[np.ndarray, np.ndarray]:
         """Depth (H, W) in metres (0 = no return) and the id of the geom each pixel saw (-1 none).
 
-        ``data`` must be forward-computed (``mujoco.mj_forward``) for its geom poses.
+        ``data`` must be forward-computed (``mujoco.mj_forward``) for its geom poses. With
+        ``stride`` > 1 only every ``stride``-th pixel along both image axes is cast (the pixels
+        an image-space decimation keeps): the result is that (ceil(H / s), ceil(W / s)) grid, and
+        the edge-dropout test compares each cast pixel with its cast neighbours (``stride`` px away).
         """
-        intr = self.intrinsics
-        H, W = intr.height, intr.width
+        rs = self._rays(stride)
         R, t = self.pose_world[:3, :3], self.pose_world[:3, 3]
-        vec = np.ascontiguousarray((self._unit_cam @ _rt(R)).ravel())
+        vec = np.ascontiguousarray((rs.unit @ _rt(R)).ravel())
         cutoff = self.noise.max_range / float(self._cos_axis.min())
-        self._cast(data, np.ascontiguousarray(t, dtype=float), vec, cutoff)
-        hit = (self._geomid >= 0) & (self._dist >= 0)
-        z = np.where(hit, self._dist * self._cos_axis, 0.0)
-        gid = np.where(hit, self._geomid, -1).astype(np.int64)
-        z, gid = self._corrupt(z, gid, vec.reshape(-1, 3))
-        return z.reshape(H, W), gid.reshape(H, W)
+        self._cast(data, np.ascontiguousarray(t, dtype=float), vec, cutoff, rs)
+        hit = (rs.geomid >= 0) & (rs.dist >= 0)
+        z = np.where(hit, rs.dist * rs.cos, 0.0)
+        gid = np.where(hit, rs.geomid, -1).astype(np.int64)
+        z, gid = self._corrupt(z, gid, vec.reshape(-1, 3), rs)
+        return z.reshape(rs.h, rs.w), gid.reshape(rs.h, rs.w)
 
-    def _cast(self, data, origin: np.ndarray, vec: np.ndarray, cutoff: float) -> None:
+    def _cast(self, data, origin: np.ndarray, vec: np.ndarray, cutoff: float, rs: _RaySet | None = None) -> None:
         """``mj_multiRay`` of every pixel's ray from ``origin`` into the geom id, distance and
         normal buffers; with ``threads > 1`` the rows in contiguous blocks, in parallel (the
         bindings release the GIL; each call writes its own slice of the buffers). ``mj_multiRay``
@@ -101,14 +141,15 @@ class DepthCamera:
         own exact copy of ``data`` (``mj_copyData``, ~0.2 ms): no two threads share an ``mjData``."""
         import mujoco
 
-        n = self._dist.size
-        gid, dist, nrm = self._geomid, self._dist, self._normal
+        rs = self._rays(1) if rs is None else rs
+        n = rs.dist.size
+        gid, dist, nrm = rs.geomid, rs.dist, rs.normal
 
         def cast(d, a: int, b: int) -> None:
             mujoco.mj_multiRay(self.model, d, origin, vec[3 * a:3 * b], self.geomgroup, 1, -1, gid[a:b],
                                dist[a:b], nrm[3 * a:3 * b], b - a, cutoff)
 
-        k = min(self.threads, self.intrinsics.height)
+        k = min(self.threads, rs.h)
         if k == 1:
             cast(data, 0, n)
             return
@@ -118,21 +159,20 @@ class DepthCamera:
         for c in self._copies[:k - 1]:
             mujoco.mj_copyData(c, self.model, data)
             datas.append(c)
-        W = self.intrinsics.width
-        cuts = [(self.intrinsics.height * j // k) * W for j in range(k + 1)]
+        cuts = [(rs.h * j // k) * rs.w for j in range(k + 1)]
         with ThreadPoolExecutor(max_workers=k - 1) as pool:   # the calling thread casts the first block
             futures = [pool.submit(cast, d, a, b) for d, a, b in zip(datas[1:], cuts[1:-1], cuts[2:])]
             cast(datas[0], cuts[0], cuts[1])
             for f in futures:
                 f.result()
 
-    def _corrupt(self, z: np.ndarray, gid: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _corrupt(self, z: np.ndarray, gid: np.ndarray, dirs: np.ndarray, rs: _RaySet) -> tuple[np.ndarray, np.ndarray]:
         nz = self.noise
         rng = self._rng
-        H, W = self.intrinsics.height, self.intrinsics.width
+        H, W = rs.h, rs.w
         valid = (z > 0) & (z >= nz.min_range) & (z <= nz.max_range)
         if nz.max_incidence_deg < 90.0:
-            normals = self._normal.reshape(-1, 3)
+            normals = rs.normal.reshape(-1, 3)
             cos_inc = np.abs(np.einsum("ij,ij->i", normals, dirs))
             valid &= cos_inc >= np.cos(np.radians(nz.max_incidence_deg))
         if nz.edge_dropout > 0 and nz.edge_jump < 1e8:
@@ -180,18 +220,28 @@ class DepthCamera:
         R, t = self.pose_world[:3, :3], self.pose_world[:3, 3]
         return pts @ _rt(R) + t, gid.ravel()[ok]
 
-    def capture_organised(self, data) -> tuple[np.ndarray, np.ndarray]:
+    def capture_organised(self, data, stride: int = 1) -> tuple[np.ndarray, np.ndarray]:
         """The organised cloud of a capture: (H, W, 3) float64 in the world (= robot base) frame,
         NaN where the sensor returns nothing, and the geom id of each pixel (H, W) (-1 none).
 
         This is what `ks_cli.perception.pipeline.perceive` takes for its organised fast path
-        (image-space stride before the voxel grid; instance masks per pixel).
+        (image-space stride before the voxel grid; instance masks per pixel). With ``stride`` > 1
+        only the pixels an image-space decimation by ``stride`` keeps are cast (`render`); the
+        others are NaN (-1), so `perceive` with the same stride reads the same pixels, at a
+        ``stride**2``-th of the rays.
         """
-        depth, gid = self.render(data)
-        H, W = depth.shape
+        depth, gid = self.render(data, stride)
+        rs = self._rays(stride)
         d = depth.ravel()
-        pts = self._rays_cam * d[:, None]
+        pts = rs.rays * d[:, None]
         R, t = self.pose_world[:3, :3], self.pose_world[:3, 3]
         pts = pts @ _rt(R) + t
         pts[d <= 0] = np.nan
-        return pts.reshape(H, W, 3), gid
+        H, W = self.intrinsics.height, self.intrinsics.width
+        if rs.idx is None:
+            return pts.reshape(H, W, 3), gid
+        full = np.full((H * W, 3), np.nan)
+        full[rs.idx] = pts
+        g = np.full(H * W, -1, dtype=np.int64)
+        g[rs.idx] = gid.ravel()
+        return full.reshape(H, W, 3), g.reshape(H, W)

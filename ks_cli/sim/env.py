@@ -362,15 +362,15 @@ class SimEnv:
 
         return DepthCamera(self.model, intrinsics, pose_world, noise, seed=seed)
 
-    def capture(self, camera: Any, organised: bool = False) -> np.ndarray:
+    def capture(self, camera: Any, organised: bool = False, stride: int = 1) -> np.ndarray:
         """A depth cloud of the current state (world frame): (N, 3) valid points, or with
         ``organised`` the (H, W, 3) image of points with NaN where the sensor returns nothing
-        (the input of perception's camera-rate path)."""
+        (perception's camera-rate input; ``stride``: cast only the pixels its decimation keeps)."""
         import mujoco
 
         mujoco.mj_forward(self.model, self.data)
         if organised:
-            return camera.capture_organised(self.data)[0]
+            return camera.capture_organised(self.data, stride)[0]
         points, _ = camera.capture(self.data)
         return points
 

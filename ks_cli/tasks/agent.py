@@ -40,6 +40,8 @@ from ks_cli.tasks.planning import GraspPlanning
 from ks_cli.tasks.recording import EpisodeRecording
 from ks_cli.transforms import quat_wxyz_from_matrix
 
+IK_SETTLED = 1e-6   # rad: a DLS step that moves no joint by more than this has converged (`Agent.step`)
+
 
 @dataclass
 class AgentOptions:
@@ -77,6 +79,7 @@ class Agent(GraspPlanning, EpisodeRecording):
         self.controller_time = 0.0
         self._f_wrench = 0.0
         self._steps = 0
+        self._ik_last: tuple[np.ndarray, np.ndarray, bool] | None = None   # (target p, R, settled) of the last IK step
         self.obs: Observation | None = None
         self.video: Any = None   # a ks_cli.sim.video.FrameWriter, or None
         self.current_law: Any = None
@@ -189,19 +192,27 @@ class Agent(GraspPlanning, EpisodeRecording):
              accel: np.ndarray | None = None) -> None:
         t_c = time.perf_counter()
         env, ctrl = self.env, self.ctrl
-        pc, Rc, J = env.palm_fk(self.q_cmd)
-        ep, er = p_t - pc, rotation_error(Rc, R_t)   # pose_error's parts (unit gains, no caps)
-        ep_n, er_n = vec_norm(ep), vec_norm(er)
-        err = np.concatenate((ep, er))
-        if ep_n > 0.03 or er_n > 0.3:
-            raise EpisodeFailure("unreachable", f"arm cannot follow the '{phase}' motion (tracking error "
-                                 f"{ep_n * 1000:.0f} mm, {np.degrees(er_n):.0f} deg)")
-        if ep_n > 0.02:
-            err[:3] *= 0.02 / ep_n
-        if er_n > 0.1:
-            err[3:] *= 0.1 / er_n
-        self.q_cmd = dls_step(J, err, self.q_cmd, self.q_lower, self.q_upper, damping=0.02, max_step=0.05,
-                              q_rest=self.q_home, null_gain=0.004)
+        last = self._ik_last
+        # the arm holds its joint targets while its target pose stays put and the last DLS step had
+        # converged (moved no joint by more than IK_SETTLED rad): the step would only creep along
+        # the null space; any new target pose runs the step again
+        if not (last is not None and last[2] and np.array_equal(last[0], p_t) and np.array_equal(last[1], R_t)):
+            pc, Rc, J = env.palm_fk(self.q_cmd)
+            ep, er = p_t - pc, rotation_error(Rc, R_t)   # pose_error's parts (unit gains, no caps)
+            ep_n, er_n = vec_norm(ep), vec_norm(er)
+            err = np.concatenate((ep, er))
+            if ep_n > 0.03 or er_n > 0.3:
+                raise EpisodeFailure("unreachable", f"arm cannot follow the '{phase}' motion (tracking error "
+                                     f"{ep_n * 1000:.0f} mm, {np.degrees(er_n):.0f} deg)")
+            if ep_n > 0.02:
+                err[:3] *= 0.02 / ep_n
+            if er_n > 0.1:
+                err[3:] *= 0.1 / er_n
+            q_new = dls_step(J, err, self.q_cmd, self.q_lower, self.q_upper, damping=0.02, max_step=0.05,
+                             q_rest=self.q_home, null_gain=0.004)
+            settled = max(map(abs, (q_new - self.q_cmd).tolist())) < IK_SETTLED
+            self.q_cmd = q_new
+            self._ik_last = (np.array(p_t, dtype=float), np.array(R_t, dtype=float), settled)
         theta = self.theta_cmd
         if ctrl is not None:
             self.contact = self.sensed_contacts()

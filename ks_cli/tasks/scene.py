@@ -86,7 +86,8 @@ class CameraPerception:
         import time
 
         t0 = time.perf_counter()
-        points = self.env.capture(self.camera, organised=True)   # perception's organised fast path
+        # perception's organised fast path; only the pixels its image-space stride keeps are cast
+        points = self.env.capture(self.camera, organised=True, stride=self.params.stride)
         self.capture_time += time.perf_counter() - t0
         try:
             result = self._run(points, self.classifier)
@@ -97,7 +98,7 @@ class CameraPerception:
     def reperceive_held(self, expected: np.ndarray, robot_mask_fn: Any) -> np.ndarray | None:
         """The held object's centroid, robot points removed first (module docstring); None when
         nothing is left within 5 cm (horizontally) of ``expected``."""
-        org = self.env.capture(self.camera, organised=True)
+        org = self.env.capture(self.camera, organised=True, stride=self.params.stride)
         flat = org.reshape(-1, 3).copy()
         valid = np.flatnonzero(np.isfinite(flat).all(axis=1))
         flat[valid[robot_mask_fn(flat[valid])]] = np.nan   # the robot's own points become holes
