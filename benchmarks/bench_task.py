@@ -11,7 +11,8 @@ need, hand law, current law), physics (the ``mj_step`` calls) and other (the res
 time: the environment's sensing and monitors, the log, the motion profiles, model build and
 planning). The baseline, measured in the same run, is the physics-only real-time factor of the
 same world (``mj_step`` alone with the command held): the episode's RTF is printed as a fraction
-of it. Target: >= 5x real time with perception in both modes. The CPU time of the process (all its
+of it. Target: >= 5x real time with perception in the default (current-driven) actuation; position
+servos are measured beside it. The CPU time of the process (all its
 threads: the depth camera casts its rays in 2) is printed beside the wall time.
 
     python benchmarks/bench_task.py                 # RTF + control step (egg, both modes)
