@@ -52,6 +52,9 @@ def _face_offset(d: tuple[int, int, int]) -> int:
     return (d[0] << 42) + (d[1] << 21) + d[2]
 
 
+_NEIGHBOUR_OFFSETS = np.array([_face_offset(d) for d in _NEIGHBOURS], dtype=np.int64)
+
+
 @dataclass(frozen=True)
 class SplitMemory:
     """What a frame's splitting leaves for the next frame (module docstring).
@@ -114,13 +117,12 @@ def reuse_split(points: np.ndarray, clusters: np.ndarray, memory: SplitMemory, *
     row[clusters < 0] = -1
     member = clusters >= 0
     miss = np.flatnonzero((row < 0) & member)
-    for d in _NEIGHBOURS:   # a cell not found: its neighbours, nearest first (noise moved the surface point)
-        if miss.size == 0:
-            break
-        r = _lookup(memory, keys[miss] + _face_offset(d))
+    if miss.size:   # a cell not found: its neighbours, nearest first (noise moved the surface point)
+        r = _lookup(memory, (keys[miss][:, None] + _NEIGHBOUR_OFFSETS[None, :]).ravel()).reshape(miss.size, -1)
         hit = r >= 0
-        row[miss[hit]] = r[hit]
-        miss = miss[~hit]
+        first = hit.argmax(axis=1)            # the nearest neighbour cell that is in the memory
+        has = hit[np.arange(miss.size), first]
+        row[miss[has]] = r[np.flatnonzero(has), first[has]]
     found = row >= 0
     n_c = np.bincount(clusters[member], minlength=C)
     f_c = np.bincount(clusters[found], minlength=C)
