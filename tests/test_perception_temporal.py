@@ -165,3 +165,19 @@ def test_next_frame_moves_each_pixel_along_its_ray_by_the_noise_model():
     np.testing.assert_allclose(z, np.round(z / 0.001) * 0.001, atol=1e-9)   # quantised depth
     with pytest.raises(ValueError):
         next_frame(org.reshape(-1, 3), nz, rng)
+
+
+def test_a_carried_object_never_spans_two_clusters():
+    """Two clusters 1.5 voxels apart: noisy cells of one find the other's cells among their
+    neighbours, but every point keeps an object of its own cluster."""
+    rng = np.random.default_rng(6)
+    voxel = 0.004
+    a = _voxels(_blob(rng, (0.0, 0.0, 0.5), r=0.02), voxel)
+    b = _voxels(_blob(rng, (0.046, 0.0, 0.5), r=0.02), voxel)   # 6 mm gap: neighbour cells across it
+    pts = np.concatenate([a, b])
+    clusters = np.r_[np.zeros(len(a), int), np.ones(len(b), int)]
+    memory = remember(pts, clusters, clusters.copy(), voxel)     # one object per cluster
+    got, fresh = reuse_split(pts + rng.normal(0.0, 0.0015, pts.shape), clusters, memory)
+    assert not fresh.any()
+    assert set(np.unique(got[clusters == 0])) <= {0, -1} and set(np.unique(got[clusters == 1])) <= {1, -1}
+    assert (got >= 0).mean() > 0.99

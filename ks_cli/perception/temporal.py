@@ -138,9 +138,12 @@ def reuse_split(points: np.ndarray, clusters: np.ndarray, memory: SplitMemory, *
     ok &= claims[best] == 1   # a previous cluster claimed by two clusters of this frame split apart
     fresh = ~ok
     take = member & ok[np.maximum(clusters, 0)]
+    # a cell found in another previous cluster (a neighbour cell of another object) does not give
+    # its object: every object stays inside one Euclidean cluster of this frame
     have = take & found
+    have[have] = memory.cluster[row[have]] == best[clusters[have]]
     pieces[have] = memory.piece[row[have]]
-    rest = np.flatnonzero(take & ~found)
+    rest = np.flatnonzero(take & ~have)
     if rest.size:   # the few left (no cell within one of theirs): the nearest found point of the cluster
         src = np.flatnonzero(have)
         if src.size and rest.size > 64:
