@@ -105,9 +105,19 @@ def test_a_stream_reuses_the_split_of_unchanged_clusters_with_the_same_objects()
     assert sorted(o.n_points for o in steady.objects) == pytest.approx(sorted(o.n_points for o in first.objects), rel=0.05)
     for o in steady.objects:   # where a fresh split of this frame puts them
         assert min(np.linalg.norm(o.centroid - c.centroid) for c in cold.objects) < 0.01
-    # the stack pushed 3 cm: its cluster is split anew, the lone box keeps its split
+    # an object carried over whose points did not move keeps its pose: the same pose object as
+    # one of the previous frame's (the pose fit of a static object differs only by the noise)
+    assert steady.n_poses_reused >= 1
+    kept = [o for o in steady.objects if any(o.centroid is p.centroid for p in first.objects)]
+    assert len(kept) == steady.n_poses_reused
+    # the stack pushed 3 cm: its cluster is split anew, the lone box keeps its split; the pushed
+    # boxes get fresh poses where they are now
     pushed = perceive(_stack(rng, shift=(0.03, 0.0, 0.0)), params, viewpoint=vp, previous=steady)
     assert pushed.n_splits_reused == 1 and len(pushed.objects) == 3
+    assert pushed.n_poses_reused <= 1
+    fresh = perceive(_stack(rng, shift=(0.03, 0.0, 0.0)), params, viewpoint=vp)
+    for o in pushed.objects:
+        assert min(np.linalg.norm(o.centroid - c.centroid) for c in fresh.objects) < 0.01
     off = perceive(nxt, PerceptionParams(reuse_split=False), viewpoint=vp, previous=first)
     assert off.n_splits_reused == 0
 

@@ -56,7 +56,8 @@ class PerceptionParams:
     stride : organised (H, W, 3) input only: keep every ``stride``-th pixel along both image
         axes before the voxel grid (1 = all) [--stride].
     reuse_split : with ``previous`` (a stream): the clusters that did not change keep the
-        previous frame's split instead of being split again (`temporal`; library only).
+        previous frame's split instead of being split again, and their objects that did not move
+        their poses (`temporal`; library only).
     seed : seeds Open3D's RANSAC [--seed].
     """
 

@@ -138,7 +138,8 @@ def perceive(
         ``res.n_planes_reused`` tells how many were reused. With ``params.reuse_split`` (the
         default) the Euclidean clusters that did not change keep the previous frame's split
         (`temporal.reuse_split`) and only the others are split again; ``res.n_splits_reused``
-        tells how many.
+        tells how many. A carried-over object that did not move keeps its pose (`_kept_poses`,
+        ``res.n_poses_reused``).
 
     Returns
     -------
@@ -222,7 +223,7 @@ def perceive(
                                  params.max_cluster_size)
     timings["cluster"] = time.perf_counter() - t
     t = time.perf_counter()
-    memory, n_split_reused = None, 0
+    memory, n_split_reused, carried = None, 0, {}
     if params.split and lab.size:
         pts_c = cloud[idx]
 
@@ -240,7 +241,7 @@ def perceive(
         prev_mem = getattr(previous, "split_memory", None) if params.reuse_split else None
         euclid = lab
         if prev_mem is not None and prev_mem.voxel == float(params.voxel_size):
-            lab, n_split_reused = _split_reusing(pts_c, euclid, prev_mem, split, params.min_cluster_size)
+            lab, n_split_reused, carried = _split_reusing(pts_c, euclid, prev_mem, split, params.min_cluster_size)
         else:
             lab = split(euclid)
         # the memory is keyed by voxel cells: without a voxel grid (voxel_size 0) there is none
@@ -276,8 +277,14 @@ def perceive(
 
     t = time.perf_counter()
     objects = []
-    poses = estimate_poses(members, table.coefficients, vp, list(labels), [_prior_radius(lab) for lab in labels])
-    for k, (m, pose) in enumerate(zip(members, poses)):
+    kept = _kept_poses(carried, previous, members, list(labels))
+    todo = [k for k in range(n_clusters) if k not in kept]
+    fresh_poses = estimate_poses([members[k] for k in todo], table.coefficients, vp, [labels[k] for k in todo],
+                                 [_prior_radius(labels[k]) for k in todo])
+    poses = dict(zip(todo, fresh_poses))
+    poses.update(kept)
+    for k, m in enumerate(members):
+        pose = poses[k]
         objects.append(PerceivedObject(
             label=labels[k], confidence=float(conf[k]), n_points=len(m), centroid=pose.centroid,
             centroid_raw=pose.centroid_raw, orientation_wxyz=pose.orientation_wxyz, extent=pose.extent,
@@ -292,27 +299,59 @@ def perceive(
                             input_index=input_index, cell_of=cell_of, input_shape=grid,
                             _input=points if grid is not None and int(params.stride) > 1 else None,
                             _link=params.cluster_tolerance, _stride=int(params.stride), n_planes_reused=n_reused,
-                            split_memory=memory, n_splits_reused=n_split_reused)
+                            split_memory=memory, n_splits_reused=n_split_reused, n_poses_reused=len(kept))
+
+
+def _kept_poses(carried: dict[int, int], previous: PerceptionResult | None, members: list[np.ndarray],
+                labels: list[str], max_count_change: float = 0.02, max_shift: float = 0.0015) -> dict[int, Any]:
+    """Poses of a stream's objects carried over from the previous frame (`_split_reusing`) that did
+    not move: the same label, a point count within ``max_count_change`` of the previous one and
+    the mean of the points within ``max_shift`` (m) of the previous mean keep the previous pose
+    (its fit is the same up to the sensor noise); any other object gets a fresh pose."""
+    out: dict[int, Any] = {}
+    if previous is None or not carried:
+        return out
+    for k, j in carried.items():
+        if j >= len(previous.objects):
+            continue
+        po, m = previous.objects[j], members[k]
+        if po.label != labels[k] or abs(len(m) - po.n_points) > max_count_change * po.n_points:
+            continue
+        shift = m.mean(axis=0) - po.points.mean(axis=0)
+        if float(np.sqrt(shift @ shift)) <= max_shift:
+            out[k] = po
+    return out
 
 
 def _split_reusing(points: np.ndarray, euclid: np.ndarray, memory: SplitMemory, split: Any,
-                   min_size: int) -> tuple[np.ndarray, int]:
+                   min_size: int) -> tuple[np.ndarray, int, dict[int, int]]:
     """The split of a stream's frame: the unchanged clusters keep the previous frame's objects
     (`temporal.reuse_split`), the others are split anew (``split(labels)`` on the labels of all
     points, -1 outside the changed clusters: the splitting of a cluster does not depend on the
     other clusters); then every object is ranked by size.
-    Returns the labels and how many clusters were reused."""
+    Returns the labels, how many clusters were reused, and ``{object: the previous frame's
+    object}`` for the objects made only of one previous object's points."""
     pieces, fresh = reuse_split(points, euclid, memory)
+    base = int(pieces.max()) + 1 if pieces.size else 0
+    base = max(base, 0)
     todo = (euclid >= 0) & fresh[np.maximum(euclid, 0)]
     if todo.any():
         sub = split(np.where(todo, euclid, -1))[todo]
-        base = int(pieces.max()) + 1 if pieces.size else 0
-        pieces[todo] = np.where(sub >= 0, sub + max(base, 0), -1)
+        pieces[todo] = np.where(sub >= 0, sub + base, -1)
     out = np.full(len(points), -1, dtype=np.int64)
     sel = pieces >= 0
+    carried: dict[int, int] = {}
     if sel.any():
         out[sel] = rank_clusters(pieces[sel], min_size)
-    return out, int((~fresh).sum())
+        o, pc = out[sel], pieces[sel]
+        ok = o >= 0
+        span = int(pc.max()) + 1
+        key = np.unique(o[ok] * span + pc[ok])          # the (object, piece) pairs
+        obj, piece = key // span, key % span
+        ids, counts = np.unique(obj, return_counts=True)
+        single = set(ids[counts == 1].tolist())         # objects of one piece
+        carried = {int(a): int(b) for a, b in zip(obj.tolist(), piece.tolist()) if a in single and b < base}
+    return out, int((~fresh).sum()), carried
 
 
 def _prior_radius(label: str) -> float | None:

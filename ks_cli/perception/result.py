@@ -85,6 +85,7 @@ class PerceptionResult:
     _stride: int = 1
     split_memory: Any = field(default=None, repr=False)
     n_splits_reused: int = 0
+    n_poses_reused: int = 0
 
     @property
     def table(self) -> Plane:

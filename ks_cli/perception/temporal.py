@@ -117,12 +117,13 @@ def reuse_split(points: np.ndarray, clusters: np.ndarray, memory: SplitMemory, *
     row[clusters < 0] = -1
     member = clusters >= 0
     miss = np.flatnonzero((row < 0) & member)
-    if miss.size:   # a cell not found: its neighbours, nearest first (noise moved the surface point)
-        r = _lookup(memory, (keys[miss][:, None] + _NEIGHBOUR_OFFSETS[None, :]).ravel()).reshape(miss.size, -1)
+    for off in _NEIGHBOUR_OFFSETS.tolist():   # a cell not found: its neighbours, nearest first (noise
+        if miss.size == 0:                    # moved the surface point); most are found among the faces
+            break
+        r = _lookup(memory, keys[miss] + off)
         hit = r >= 0
-        first = hit.argmax(axis=1)            # the nearest neighbour cell that is in the memory
-        has = hit[np.arange(miss.size), first]
-        row[miss[has]] = r[np.flatnonzero(has), first[has]]
+        row[miss[hit]] = r[hit]
+        miss = miss[~hit]
     found = row >= 0
     n_c = np.bincount(clusters[member], minlength=C)
     f_c = np.bincount(clusters[found], minlength=C)
@@ -144,6 +145,17 @@ def reuse_split(points: np.ndarray, clusters: np.ndarray, memory: SplitMemory, *
     have[have] = memory.cluster[row[have]] == best[clusters[have]]
     pieces[have] = memory.piece[row[have]]
     rest = np.flatnonzero(take & ~have)
+    if rest.size and have.any():   # the object of a neighbour cell of the same cluster, nearest first
+        src = np.flatnonzero(have)
+        order = np.argsort(keys[src])
+        sk, sp, sc = keys[src][order], pieces[src][order], clusters[src][order]
+        cand = (keys[rest][:, None] + _NEIGHBOUR_OFFSETS[None, :]).ravel()
+        pos = np.minimum(np.searchsorted(sk, cand), sk.size - 1).reshape(rest.size, -1)
+        hit = (sk[pos] == cand.reshape(rest.size, -1)) & (sc[pos] == clusters[rest][:, None])
+        first = hit.argmax(axis=1)
+        has = hit[np.arange(rest.size), first]
+        pieces[rest[has]] = sp[pos[np.flatnonzero(has), first[has]]]
+        rest = rest[~has]
     if rest.size:   # the few left (no cell within one of theirs): the nearest found point of the cluster
         src = np.flatnonzero(have)
         if src.size and rest.size > 64:
