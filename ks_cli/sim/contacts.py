@@ -101,7 +101,7 @@ def _few_elliptic(data: Any, con: Any, idx: list[int], addr: np.ndarray) -> Cont
         f3.append(ef[a:a + 3].tolist() if d == 3 else ef[a:a + d].tolist() + [0.0] * (3 - d))
     f = np.array(f3, dtype=float)
     R = np.array([frames[i] for i in idx], dtype=float).reshape(-1, 3, 3)
-    force = np.matmul(R.transpose(0, 2, 1), f[:, :, None])[:, :, 0]
+    force = _rotate_to_world(R, f)
     return ContactState(idx, [tuple(geoms[i]) for i in idx], force, f[:, 0].copy(),
                         np.array([pos[i] for i in idx], dtype=float), {i: j for j, i in enumerate(idx)})
 
@@ -158,8 +158,13 @@ def _elliptic_forces(data: Any, con: Any, idx: np.ndarray, addr: np.ndarray) -> 
 
 
 def _to_world(con: Any, idx: np.ndarray, f3: np.ndarray) -> np.ndarray:
-    """``frame^T f`` of each contact, one stacked ``matmul`` (the single product's rounding)."""
-    frames = con.frame[idx].reshape(-1, 3, 3)
+    """``frame^T f`` of the contacts ``idx`` (`_rotate_to_world` of their frames)."""
+    return _rotate_to_world(con.frame[idx].reshape(-1, 3, 3), f3)
+
+
+def _rotate_to_world(frames: np.ndarray, f3: np.ndarray) -> np.ndarray:
+    """``frame^T f`` of each contact from C-ordered (n, 3, 3) frames and (n, 3) forces: one stacked
+    ``matmul`` (the single product's rounding; its last bits follow the operands' layout)."""
     return np.matmul(frames.transpose(0, 2, 1), f3[:, :, None])[:, :, 0]
 
 
