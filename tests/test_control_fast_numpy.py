@@ -52,3 +52,15 @@ def test_clip_is_np_clip():
     assert np.array_equal(clip(x, lo, hi), np.clip(x, lo, hi))
     assert np.array_equal(clip(x, -0.5, 0.5), np.clip(x, -0.5, 0.5))
     assert clip(np.array([3.0, -3.0, 0.25]), -1.0, 1.0).tolist() == [1.0, -1.0, 0.25]
+
+
+def test_clip_floats_is_np_clip():
+    from ks_cli.control.fast_numpy import clip_floats
+
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        x, lo = rng.normal(size=6), -np.abs(rng.normal(size=6))
+        hi = np.abs(rng.normal(size=6))
+        got = clip_floats(x.tolist(), lo.tolist(), hi.tolist())
+        assert got.dtype == np.float64
+        np.testing.assert_array_equal(got, np.clip(x, lo, hi))

@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from ks_cli.config import HandConfig
+from ks_cli.control.fast_numpy import clip_floats
 from ks_cli.control.grasp import grip_weights as default_grip_weights
 from ks_cli.control.kinematics import fingertip_frames_jacobian, hand_geometry
 from ks_cli.control.mapping import FINGER_ORDER
@@ -75,6 +76,7 @@ class CurrentLaw:
         self._lower, self._upper = hand.lower.tolist(), hand.upper.tolist()
         self._grasp_l, self._force_l = self.grasp_idx.tolist(), self.force_joints.tolist()
         self._limit = params.current_limit.tolist()
+        self._neg_limit = [-c for c in self._limit]
         self._layers = None
         if network is not None and hasattr(network, "mlp_"):
             m = network.mlp_
@@ -138,8 +140,8 @@ class CurrentLaw:
         corr = [gc * x for x in share]
         self.correction = np.array(corr, dtype=float)
         f_cmd = [v if v > 0.0 else 0.0 for v in (a + b for a, b in zip(fd, corr))]
-        th_l = [min(max(t, lo), hi) for t, lo, hi in zip(np.asarray(theta, dtype=float).tolist(), self._lower, self._upper)]
-        th = np.array(th_l, dtype=float)
+        th = clip_floats(np.asarray(theta, dtype=float).tolist(), self._lower, self._upper)
+        th_l = th.tolist()
         self.checked_ = self.network is None or self._n_force % self.check_every == 0
         self._n_force += 1
         if self.checked_:   # the fallback, or the check beside the network (module docstring)
@@ -164,4 +166,4 @@ class CurrentLaw:
         ff, imp = from_force.tolist(), self.impedance
         for j in self._force_l:
             out[j] = ff[j] + imp * out[j]
-        return np.array([min(max(v, -c), c) for v, c in zip(out, self._limit)], dtype=float)
+        return clip_floats(out, self._neg_limit, self._limit)

@@ -37,6 +37,12 @@ def clip(x: np.ndarray, lo: np.ndarray | float, hi: np.ndarray | float) -> np.nd
     return np.minimum(np.maximum(x, lo), hi)
 
 
+def clip_floats(values: list[float], lo: list[float], hi: list[float]) -> np.ndarray:
+    """`clip` of a few values given as Python floats (lists of one length): ``min(max(v, lo), hi)``
+    per element, the same numbers as ``np.minimum(np.maximum(.))``, as a float64 array."""
+    return np.array([min(max(v, a), b) for v, a, b in zip(values, lo, hi)], dtype=float)
+
+
 def einsum(subscripts: str, *operands: np.ndarray) -> np.ndarray:
     """``np.einsum(subscripts, *operands)`` (no ``optimize``, no ``out``): the same numbers."""
     return _c_einsum(subscripts, *operands)

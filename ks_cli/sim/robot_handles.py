@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from ks_cli.config import HandConfig
+from ks_cli.control.fast_numpy import clip_floats
 from ks_cli.errors import KsError
 from ks_cli.sim.mjcf import MjcfFragment, compile_mjcf
 from ks_cli.sim.robot import RobotLayout, hand_fragment, robot_fragment, robot_layout
@@ -185,7 +186,8 @@ class RobotHandles:
         if vals is None or not all(map(math.isfinite, vals)):
             raise ValueError(f"expected {self.hand_act.size} finite currents, got {cur.shape}")
         # np.clip's numbers (minimum(maximum(I, -I_max), I_max)) in Python floats: a control-step path
-        applied = np.array([min(max(v, -m), m) for v, m in zip(vals, self.hand_current_max.tolist())], dtype=float)
+        hi = self.hand_current_max.tolist()
+        applied = clip_floats(vals, [-m for m in hi], hi)
         data.ctrl[self.hand_act] = applied
         return applied
 
