@@ -29,7 +29,7 @@ from ks_cli.perception.result import PerceivedObject, PerceptionResult
 from ks_cli.perception.segmentation import peel_planes
 from ks_cli.perception.splitting import split_clusters_two_grids
 from ks_cli.perception.support import above_table_mask, choose_table, infer_up
-from ks_cli.perception.temporal import SplitMemory, remember, reuse_split
+from ks_cli.perception.temporal import SplitMemory, cell_keys, remember, reuse_split
 from ks_cli.perception.voxel import crop, voxel_down_sample
 
 __all__ = ["OBJECT_RULES", "PerceivedObject", "PerceptionParams", "PerceptionResult", "check_rigid", "perceive"]
@@ -240,12 +240,14 @@ def perceive(
 
         prev_mem = getattr(previous, "split_memory", None) if params.reuse_split else None
         euclid = lab
-        if prev_mem is not None and prev_mem.voxel == float(params.voxel_size):
-            lab, n_split_reused, carried = _split_reusing(pts_c, euclid, prev_mem, split, params.min_cluster_size)
+        # the memory is keyed by voxel cells: without a voxel grid (voxel_size 0) there is none
+        keys = cell_keys(pts_c, params.voxel_size) if params.voxel_size > 0 else None
+        if prev_mem is not None and keys is not None and prev_mem.voxel == float(params.voxel_size):
+            lab, n_split_reused, carried = _split_reusing(pts_c, euclid, prev_mem, split, params.min_cluster_size,
+                                                          keys)
         else:
             lab = split(euclid)
-        # the memory is keyed by voxel cells: without a voxel grid (voxel_size 0) there is none
-        memory = remember(pts_c, euclid, lab, params.voxel_size) if params.voxel_size > 0 else None
+        memory = remember(pts_c, euclid, lab, params.voxel_size, keys) if keys is not None else None
     timings["split"] = time.perf_counter() - t
     cluster_labels = np.full(len(cloud), -1, dtype=np.int64)
     cluster_labels[idx] = lab
@@ -324,16 +326,15 @@ def _kept_poses(carried: dict[int, int], previous: PerceptionResult | None, memb
 
 
 def _split_reusing(points: np.ndarray, euclid: np.ndarray, memory: SplitMemory, split: Any,
-                   min_size: int) -> tuple[np.ndarray, int, dict[int, int]]:
+                   min_size: int, keys: np.ndarray) -> tuple[np.ndarray, int, dict[int, int]]:
     """The split of a stream's frame: the unchanged clusters keep the previous frame's objects
     (`temporal.reuse_split`), the others are split anew (``split(labels)`` on the labels of all
     points, -1 outside the changed clusters: the splitting of a cluster does not depend on the
     other clusters); then every object is ranked by size.
     Returns the labels, how many clusters were reused, and ``{object: the previous frame's
     object}`` for the objects made only of one previous object's points."""
-    pieces, fresh = reuse_split(points, euclid, memory)
-    base = int(pieces.max()) + 1 if pieces.size else 0
-    base = max(base, 0)
+    pieces, fresh = reuse_split(points, euclid, memory, keys=keys)
+    base = max(int(pieces.max()) + 1, 0) if pieces.size else 0
     todo = (euclid >= 0) & fresh[np.maximum(euclid, 0)]
     if todo.any():
         sub = split(np.where(todo, euclid, -1))[todo]

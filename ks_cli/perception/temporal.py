@@ -70,12 +70,15 @@ class SplitMemory:
     voxel: float
 
 
-def remember(points: np.ndarray, clusters: np.ndarray, pieces: np.ndarray, voxel: float) -> SplitMemory:
+def remember(points: np.ndarray, clusters: np.ndarray, pieces: np.ndarray, voxel: float,
+             keys: np.ndarray | None = None) -> SplitMemory:
     """The `SplitMemory` of a frame: its clustered points (M, 3) (one per voxel cell), their
-    Euclidean clusters (M,) (>= 0) and their objects after splitting (M,) (-1 dropped)."""
+    Euclidean clusters (M,) (>= 0) and their objects after splitting (M,) (-1 dropped);
+    ``keys`` the points' `cell_keys` when the caller has them."""
     clusters = np.asarray(clusters, dtype=np.int64)
     keep = clusters >= 0   # points of no cluster (too small, too large) are not remembered
-    keys = cell_keys(np.asarray(points, dtype=float)[keep], voxel)
+    keys = cell_keys(points, voxel) if keys is None else np.asarray(keys, dtype=np.int64)
+    keys = keys[keep]
     order = np.argsort(keys, kind="stable")
     cl = clusters[keep][order]
     sizes = np.bincount(cl, minlength=int(cl.max()) + 1 if cl.size else 0)
@@ -91,7 +94,8 @@ def _lookup(memory: SplitMemory, keys: np.ndarray) -> np.ndarray:
 
 
 def reuse_split(points: np.ndarray, clusters: np.ndarray, memory: SplitMemory, *, min_found: float = 0.5,
-                min_purity: float = 0.9, size_tol: float = 0.25) -> tuple[np.ndarray, np.ndarray]:
+                min_purity: float = 0.9, size_tol: float = 0.25,
+                keys: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The previous frame's objects for this frame's unchanged clusters (module docstring).
 
     Parameters
@@ -99,6 +103,7 @@ def reuse_split(points: np.ndarray, clusters: np.ndarray, memory: SplitMemory, *
     points : (M, 3) m, this frame's clustered points (one per voxel cell of ``memory.voxel``).
     clusters : (M,) their Euclidean clusters 0 .. C - 1 (-1: in no cluster; stays -1).
     memory : the previous frame's `SplitMemory`.
+    keys : the points' `cell_keys` at ``memory.voxel`` when the caller has them.
 
     Returns
     -------
@@ -112,7 +117,7 @@ def reuse_split(points: np.ndarray, clusters: np.ndarray, memory: SplitMemory, *
     fresh = np.ones(C, dtype=bool)
     if C == 0 or memory.keys.size == 0:
         return pieces, fresh
-    keys = cell_keys(points, memory.voxel)
+    keys = cell_keys(points, memory.voxel) if keys is None else np.asarray(keys, dtype=np.int64)
     row = _lookup(memory, keys)
     row[clusters < 0] = -1
     member = clusters >= 0
