@@ -220,8 +220,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"== {r['frame']}: {r['n_objects']} objects ({r['n_objects_no_split']} without splitting; plain "
               f"Open3D: {r['n_clusters_plain_open3d']} clusters)")
         print(f"  perceive, organised        {m['total'] * 1e3:7.1f} ms  {r['perceive_fps']:6.1f} fps  (fastest frame "
-              f"{r['perceive_fastest_s'] * 1e3:.1f} ms = {1.0 / r['perceive_fastest_s']:.1f} fps; process CPU "
-              f"{r['perceive_cpu_s'] * 1e3:.1f} ms/frame = {1.0 / r['perceive_cpu_s']:.1f} fps of one core)")
+              f"{r['perceive_fastest_s'] * 1e3:.1f} ms = {1.0 / r['perceive_fastest_s']:.1f} fps)")
         print("      " + ", ".join(f"{k} {m[k] * 1e3:.1f}" for k in r["stages"]) + " ms")
         print(f"      process CPU: median {r['perceive_cpu_s'] * 1e3:.1f} ms = {1.0 / r['perceive_cpu_s']:.1f} fps, "
               f"fastest {r['perceive_cpu_fastest_s'] * 1e3:.1f} ms = {1.0 / r['perceive_cpu_fastest_s']:.1f} fps")
