@@ -124,7 +124,7 @@ def main() -> int:
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     args = ap.parse_args()
     paths = train_inputs(args.work)
-    episode("grape", paths, perception=False, actuation="current")   # load the compiled kernels: not timed
+    episode("egg", paths, perception=True, actuation="current")   # load the compiled kernels: not timed
     out: dict = {"load_average": os.getloadavg()[0]}
     out["egg_current_perception"] = measure("egg", paths, args.repeats, perception=True, actuation="current")
     if args.full:

@@ -52,13 +52,22 @@ def grasp_matrix(contact_points: np.ndarray, object_point: np.ndarray) -> np.nda
         Maps stacked contact forces ``f (3 n,)`` (same frame) to the wrench on the object
         ``[force; torque about object_point]``: ``w = G f``.
     """
-    p = np.atleast_2d(np.asarray(contact_points, dtype=float))
-    o = np.asarray(object_point, dtype=float).reshape(3)
+    return _grasp_matrix(np.atleast_2d(np.asarray(contact_points, dtype=float)),
+                         np.asarray(object_point, dtype=float).reshape(3))
+
+
+@njit(cache=True)
+def _grasp_matrix(p: np.ndarray, o: np.ndarray) -> np.ndarray:
+    """`grasp_matrix`: per contact the block ``[I; S(p_i - o)]`` (`skew`)."""
     n = p.shape[0]
     G = np.zeros((6, 3 * n))
     for i in range(n):
-        G[:3, 3 * i:3 * i + 3] = np.eye(3)
-        G[3:, 3 * i:3 * i + 3] = skew(p[i] - o)
+        x, y, z = p[i, 0] - o[0], p[i, 1] - o[1], p[i, 2] - o[2]
+        c = 3 * i
+        G[0, c] = G[1, c + 1] = G[2, c + 2] = 1.0
+        G[3, c + 1], G[3, c + 2] = -z, y
+        G[4, c], G[4, c + 2] = z, -x
+        G[5, c], G[5, c + 1] = -y, x
     return G
 
 

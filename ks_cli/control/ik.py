@@ -242,6 +242,30 @@ def tracking_step(p: np.ndarray, R: np.ndarray, J: np.ndarray, p_target: np.ndar
     return _dls_step(J, err, q, lower, upper, damping, q_rest, null_gain, max_step), ep_n, er_n
 
 
+@njit(cache=True)
+def same_pose(p0: np.ndarray, R0: np.ndarray, p1: np.ndarray, R1: np.ndarray) -> bool:
+    """Whether two poses (p (3,), R (3, 3)) are exactly equal (``np.array_equal`` of both parts)."""
+    for i in range(3):
+        if p0[i] != p1[i]:
+            return False
+        for j in range(3):
+            if R0[i, j] != R1[i, j]:
+                return False
+    return True
+
+
+@njit(cache=True)
+def largest_change(q_new: np.ndarray, q: np.ndarray) -> float:
+    """``max |q_new - q|`` (rad): the largest joint motion of a step."""
+    best = 0.0
+    for i in range(q.shape[0]):
+        d = abs(q_new[i] - q[i])
+        if d != d:   # NaN: no convergence
+            return math.inf
+        best = max(best, d)
+    return best
+
+
 def pose_error(p: np.ndarray, R: np.ndarray, p_target: np.ndarray, R_target: np.ndarray | None,
                k_pos: float = 1.0, k_rot: float = 1.0, max_pos: float | None = None,
                max_rot: float | None = None) -> np.ndarray:

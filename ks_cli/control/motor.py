@@ -28,6 +28,7 @@ This module is numpy / scikit-learn only: it knows nothing of MuJoCo.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -54,10 +55,12 @@ class MotorParams:
         """Joint torque per ampere ``n K_m`` (N m/A)."""
         return self.gear_ratio * self.motor_constant
 
-    @property
+    @cached_property
     def current_limit(self) -> np.ndarray:
-        """Current limits (J,) (A)."""
-        return np.asarray(self.current_max, dtype=float)
+        """Current limits (J,) (A) (read-only; built once)."""
+        limit = np.asarray(self.current_max, dtype=float)
+        limit.setflags(write=False)
+        return limit
 
     @property
     def torque_max(self) -> np.ndarray:

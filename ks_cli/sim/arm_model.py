@@ -32,7 +32,7 @@ class ArmModel:
         import mujoco
 
         dk = self._dkin
-        dk.qpos[self.h.arm_qpos] = q
+        dk.qpos[self.h.rows.arm_qpos] = q
         mujoco.mj_kinematics(self.model, dk)
         mujoco.mj_comPos(self.model, dk)
         site = self.h.palm_site

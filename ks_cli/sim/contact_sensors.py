@@ -81,9 +81,10 @@ class ContactSensors:
     def pads(self, data: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(force (P, 3) each pad exerts, world, N; its application point (P, 3), m; contacts (P,)).
         A pad that presses on nothing (no contact, or contacts without force) has force 0 and point
-        0: the force-weighted centroid is not defined."""
+        0: the force-weighted centroid is not defined. The force and the point are views of
+        ``data.sensordata``, valid until the next step (copy them to keep them)."""
         b = data.sensordata[self._pad].reshape(self.n_pads, 7)
-        return b[:, 1:4].copy(), b[:, 4:7].copy(), b[:, 0].astype(int)
+        return b[:, 1:4], b[:, 4:7], b[:, 0].astype(int)
 
     def pair_force(self, data: Any) -> float:
         """The object's largest total contact force with one other geom (N)."""

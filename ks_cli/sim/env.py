@@ -31,6 +31,7 @@ import numpy as np
 
 from ks_cli.config import HandConfig
 from ks_cli.errors import KsError
+from ks_cli.sim.robot_handles import gather
 from ks_cli.world.catalogue import ObjectSpec
 
 #: Failure kinds of an episode (``summary.failures`` counts them).
@@ -300,19 +301,19 @@ class SimEnv:
 
     def _pad_rot(self) -> np.ndarray:
         """The pads' rotations (5, 3, 3) (pad -> world) at the current state (a copy)."""
-        return self.data.site_xmat[self.h.pad_sites].reshape(-1, 3, 3)
+        return gather(self.data.site_xmat, self.h.rows.pad_sites).reshape(-1, 3, 3)
 
     def observe(self, pad_rot: np.ndarray | None = None) -> Observation:
         """What the robot senses now; ``pad_rot`` the pads' rotations at this state (a copy) when
         the caller has them."""
-        d, h = self.data, self.h
+        d, h, rows = self.data, self.h, self.h.rows
         mech = self.scene.mechanism
         if pad_rot is None:
-            pad_rot = d.site_xmat[h.pad_sites].reshape(-1, 3, 3)
-        return Observation(   # (an integer-array index returns a copy already)
-            t=float(d.time), arm_q=d.qpos[h.arm_qpos], hand_q=d.qpos[h.hand_qpos], hand_qdot=d.qvel[h.hand_dof],
-            tactile=self._last_reading.copy(),
-            pad_pos=d.site_xpos[h.pad_sites], pad_rot=pad_rot,
+            pad_rot = self._pad_rot()
+        return Observation(
+            t=float(d.time), arm_q=gather(d.qpos, rows.arm_qpos), hand_q=gather(d.qpos, rows.hand_qpos),
+            hand_qdot=gather(d.qvel, rows.hand_dof), tactile=self._last_reading.copy(),
+            pad_pos=gather(d.site_xpos, rows.pad_sites), pad_rot=pad_rot,
             palm_pos=d.site_xpos[h.palm_site].copy(), palm_rot=d.site_xmat[h.palm_site].reshape(3, 3).copy(),
             mechanism=mech.state() if mech is not None else {})
 
@@ -385,3 +386,4 @@ def _lowest_point(model: Any, data: Any, g: int) -> float:
     if int(model.geom_type[g]) == 4:      # ellipsoid: support function along -z
         return float(data.geom_xpos[g][2] - np.sqrt(np.sum((R[2, :] * size) ** 2)))
     return float(data.geom_xpos[g][2] - size[0])
+

@@ -83,7 +83,7 @@ class BreakageMonitor:
         self.reset()
 
     def reset(self) -> None:
-        self._hist = np.zeros(self.window_steps)
+        self._hist = [0.0] * self.window_steps
         self._n = 0
         self.force = 0.0
         self.raw_force = 0.0
@@ -98,7 +98,10 @@ class BreakageMonitor:
         self._hist[self._n % self.window_steps] = self.raw_force
         self._n += 1
         k = min(self._n, self.window_steps)
-        self.force = float(np.add.reduce(self._hist[:k])) / k   # np.mean's arithmetic, without its overhead
+        total = self._hist[0]
+        for x in self._hist[1:k]:   # in order, as np.mean adds a short window (pairwise only past 8 terms)
+            total += x
+        self.force = total / k
         self.peak_force = max(self.peak_force, self.force)
         if not self.broken and self.force_limit is not None and self.force > self.force_limit:
             self.broken = True

@@ -74,11 +74,7 @@ class Monitors:
         n = d.warning.number   # the warnings' counters, one array (not three struct reads)
         bad = (int(n[mujoco.mjtWarning.mjWARN_BADQPOS]) + int(n[mujoco.mjtWarning.mjWARN_BADQVEL])
                + int(n[mujoco.mjtWarning.mjWARN_BADQACC]))
-        qvel = d.qvel
-        # a NaN or inf anywhere makes the sums non-finite (a sum of finite states overflows only far
-        # beyond the velocity bound below, which flags it too)
-        finite = math.isfinite(float(np.add.reduce(d.qpos))) and math.isfinite(float(np.add.reduce(qvel)))
-        if bad or not finite or max(float(qvel.max()), -float(qvel.min())) > 1e4:
+        if bad or not _sane_state(d.qpos, d.qvel, 1e4):
             raise EpisodeFailure("unstable", f"unstable simulation (non-finite or diverging state at t = {d.time:.3f} s)")
 
     def check_contacts(self, phase: str, pads: tuple, pair_force: float) -> None:
@@ -104,7 +100,7 @@ class Monitors:
         og = env.obj_geom
         # the true contact frames at the pads (the object's surface normal at each contact point), the
         # friction margins with the object's true friction, and how far the object moved in the palm
-        true, mg, moved, normals, points = held_contact_state(pads[0], pads[1], gi, d.geom_xpos[env.h.pad_geoms], d.geom_xmat[og].reshape(3, 3),
+        true, mg, moved, normals, points = held_contact_state(pads[0], pads[1], gi, d.geom_xpos[env.h.rows.pad_geoms], d.geom_xmat[og].reshape(3, 3),
                                              d.geom_xpos[og], int(m.geom_type[og]), m.geom_size[og],
                                              d.xpos[env.obj_body], spec.friction,
                                              d.site_xmat[env.h.palm_site].reshape(3, 3), d.site_xpos[env.h.palm_site],
@@ -202,3 +198,15 @@ def held_contact_state(force: np.ndarray, point: np.ndarray, gi: np.ndarray, pad
     margins = friction_margin(true, mu)
     rel = R_palm.T @ (obj_pos - p_palm) - obj_in_palm
     return true, margins, np.sqrt(rel[0] * rel[0] + rel[1] * rel[1] + rel[2] * rel[2]), normals, pts
+
+
+@njit(cache=True)
+def _sane_state(qpos: np.ndarray, qvel: np.ndarray, max_speed: float) -> bool:
+    """Whether every position and velocity is finite and no velocity exceeds ``max_speed``."""
+    for x in qpos:
+        if not math.isfinite(x):
+            return False
+    for v in qvel:
+        if not (abs(v) <= max_speed):   # NaN fails too
+            return False
+    return True

@@ -9,15 +9,49 @@ hand alone) with extra fragments, compiles it and resolves its handles.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from ks_cli.config import HandConfig
 from ks_cli.errors import KsError
 from ks_cli.sim.mjcf import MjcfFragment, compile_mjcf
 from ks_cli.sim.robot import RobotLayout, hand_fragment, robot_fragment, robot_layout
+
+
+def as_rows(ids: np.ndarray) -> slice | np.ndarray:
+    """Index ids (n,) as a slice when they form an increasing arithmetic progression, else the ids:
+    ``a[as_rows(ids)]`` holds the same elements as ``a[ids]`` without numpy's gather (a basic slice is
+    a view; `gather` copies it)."""
+    a = np.asarray(ids, dtype=int)
+    if a.size == 0:
+        return slice(0, 0)
+    step = int(a[1] - a[0]) if a.size > 1 else 1
+    if a[0] >= 0 and step > 0 and np.array_equal(a, a[0] + step * np.arange(a.size)):
+        return slice(int(a[0]), int(a[-1]) + 1, step)
+    return a
+
+
+def gather(values: np.ndarray, rows: slice | np.ndarray) -> np.ndarray:
+    """``values[rows]`` as a new array (`as_rows`)."""
+    out = values[rows]
+    return out.copy() if isinstance(rows, slice) else out
+
+
+@dataclass(frozen=True)
+class HandleRows:
+    """`RobotHandles`' index arrays of the control step's reads and writes, each as `as_rows` gives it."""
+
+    arm_qpos: slice | np.ndarray
+    arm_dof: slice | np.ndarray
+    arm_act: slice | np.ndarray
+    hand_qpos: slice | np.ndarray
+    hand_dof: slice | np.ndarray
+    hand_act: slice | np.ndarray
+    pad_geoms: slice | np.ndarray
+    pad_sites: slice | np.ndarray
 
 
 @dataclass(eq=False)
@@ -48,6 +82,7 @@ class RobotHandles:
         gear); NaN for position servos.
     hand_current_max : (J,) current limits (A) of current-driven motors (their ctrl range); NaN
         for position servos.
+    rows : `HandleRows`, the per-step index arrays as slices where they can be.
     """
 
     model: Any
@@ -70,6 +105,7 @@ class RobotHandles:
     hand_actuation: str = field(init=False)
     hand_torque_per_amp: np.ndarray = field(init=False)
     hand_current_max: np.ndarray = field(init=False)
+    rows: HandleRows = field(init=False)
 
     def __post_init__(self) -> None:
         import mujoco
@@ -122,6 +158,7 @@ class RobotHandles:
         root = self.base_body if self.base_body >= 0 else self.palm_body
         robot_bodies = [b for b in range(m.nbody) if self._in_subtree(b, root)]
         self.robot_geoms = np.flatnonzero(np.isin(m.geom_bodyid, robot_bodies))
+        self.rows = HandleRows(*(as_rows(getattr(self, f.name)) for f in fields(HandleRows)))
 
     def _in_subtree(self, b: int, root: int) -> bool:
         while b > 0:
@@ -164,7 +201,7 @@ class RobotHandles:
 
     def set_arm_ctrl(self, data: Any, q_target: np.ndarray) -> None:
         """Arm servo targets (7,) (rad)."""
-        data.ctrl[self.arm_act] = q_target
+        data.ctrl[self.rows.arm_act] = q_target
 
     def set_hand_ctrl(self, data: Any, theta_target: np.ndarray) -> None:
         """Hand servo targets (J,) (rad), in ``hand.joints`` order (position servos only)."""
@@ -181,11 +218,10 @@ class RobotHandles:
         if self.hand_actuation != "current":
             raise KsError("the hand has position servos: build it with hand_actuation='current' to drive currents")
         cur = np.asarray(current, dtype=float)
-        if cur.shape != self.hand_act.shape or not math.isfinite(float(cur.sum())):
+        applied = _clip_currents(cur, self.hand_current_max) if cur.shape == self.hand_act.shape else None
+        if applied is None:
             raise ValueError(f"expected {self.hand_act.size} finite currents, got {cur.shape}")
-        hi = self.hand_current_max
-        applied = np.minimum(np.maximum(cur, -hi), hi)
-        data.ctrl[self.hand_act] = applied
+        data.ctrl[self.rows.hand_act] = applied
         return applied
 
     def hand_currents(self, data: Any) -> np.ndarray:
@@ -221,6 +257,18 @@ class RobotHandles:
         jr = np.zeros((3, self.model.nv))
         mujoco.mj_jacSite(self.model, data, jp, jr, site)
         return np.vstack([jp[:, self.arm_dof], jr[:, self.arm_dof]])
+
+
+@njit(cache=True)
+def _clip_currents(current: np.ndarray, limit: np.ndarray) -> np.ndarray | None:
+    """``clip(current, -limit, limit)`` (J,), or None when a current is not finite."""
+    out = np.empty(current.shape[0])
+    for j in range(current.shape[0]):
+        c = current[j]
+        if not math.isfinite(c):
+            return None
+        out[j] = min(max(c, -limit[j]), limit[j])
+    return out
 
 
 def compile_model(xml: str, extra: Any = None) -> tuple[Any, Any]:

@@ -68,6 +68,24 @@ def _push_and_pick(tbuf: np.ndarray, vbuf: np.ndarray, head: int, count: int, t:
     return head, count, pick
 
 
+@njit(cache=True)
+def _advance(tbuf: np.ndarray, vbuf: np.ndarray, head: int, count: int, t: float, forces_world: np.ndarray,
+             pad_rot: np.ndarray, target: float) -> tuple[int, int, int]:
+    """`_push_and_pick` of the true readings ``world_to_pad(forces_world, pad_rot)`` at ``t``."""
+    return _push_and_pick(tbuf, vbuf, head, count, t, world_to_pad(forces_world, pad_rot), target)
+
+
+@njit(cache=True)
+def _sample(value: np.ndarray, noise: np.ndarray, add_noise: bool, limit: float) -> np.ndarray:
+    """A new sample (P, 3): ``clip(value + noise, -limit, limit)`` (``value`` alone without noise)."""
+    out = np.empty_like(value)
+    for p in range(value.shape[0]):
+        for c in range(value.shape[1]):
+            v = value[p, c] + noise[p, c] if add_noise else value[p, c]
+            out[p, c] = min(max(v, -limit), limit)
+    return out
+
+
 def true_readings(sensors: Any, data: Any, pad_geoms: np.ndarray) -> np.ndarray:
     """The pads' noise-free, delay-free readings ``[normal, t1, t2]`` (P, 3) (N) at the current
     state, from their contact sensors (`ks_cli.sim.contact_sensors.ContactSensors`)."""
@@ -143,14 +161,13 @@ class TactileArray:
         reading : array, shape (P, 3)
             The sample held now (a copy), N.
         """
-        true = world_to_pad(forces_world, pad_rot)
         # the newest buffered reading at least latency_s old (else the oldest)
-        self._head, self._count, pick = _push_and_pick(self._tbuf, self._vbuf, self._head, self._count, t, true,
-                                                       t - self.latency_s + 1e-12)
+        self._head, self._count, pick = _advance(self._tbuf, self._vbuf, self._head, self._count, t, forces_world,
+                                                 pad_rot, t - self.latency_s + 1e-12)
         if t + 1e-12 >= self._next:
             value = self._vbuf[pick]
-            noisy = value + self._noise(value.shape) if self.noise_std_n > 0 else value
-            self.reading = np.clip(noisy, -self.range_n, self.range_n)
+            noisy = self.noise_std_n > 0
+            self.reading = _sample(value, self._noise(value.shape) if noisy else value, noisy, self.range_n)
             self.sample_time = t
             period = 1.0 / self.rate_hz
             self._next = self._next + period if math.isfinite(self._next) and self._next + period > t else t + period

@@ -25,7 +25,7 @@ import numpy as np
 
 from ks_cli.config import HandConfig
 from ks_cli.control.grasp import friction_margin, grip_weights
-from ks_cli.control.ik import tracking_step
+from ks_cli.control.ik import largest_change, same_pose, tracking_step
 from ks_cli.control.mapping import FINGER_ORDER, posture
 from ks_cli.control.synergy import (
     ObjectPrior,
@@ -131,9 +131,11 @@ class ControlStep:
             return self.obj_est
         return obs.palm_pos + obs.palm_rot @ self.obj_in_palm
 
-    def sensed_contacts(self, obs: Observation) -> np.ndarray:
-        """The grasping pads' readings in estimated contact frames ``[F_n, |F_t|, 0]`` (n, 3)."""
-        return sensed_contact_forces(obs.tactile, obs.pad_rot, obs.pad_pos, self.grasp_idx, self.object_centre(obs))
+    def sensed_contacts(self, obs: Observation, centre: np.ndarray | None = None) -> np.ndarray:
+        """The grasping pads' readings in estimated contact frames ``[F_n, |F_t|, 0]`` (n, 3)
+        (``centre``: `object_centre` of ``obs`` when the caller has it)."""
+        c = self.object_centre(obs) if centre is None else centre
+        return sensed_contact_forces(obs.tactile, obs.pad_rot, obs.pad_pos, self.grasp_idx, c)
 
     # ------------------------------------------------------------------ one step
     def command(self, tg: Any, obs: Observation) -> Command:
@@ -145,32 +147,35 @@ class ControlStep:
         # the arm holds its joint targets while its target pose stays put and the last DLS step had
         # converged (moved no joint by more than IK_SETTLED rad): the step would only creep along
         # the null space; any new target pose runs the step again
-        if not (last is not None and last[2] and np.array_equal(last[0], p_t) and np.array_equal(last[1], R_t)):
+        if not (last is not None and last[2] and same_pose(last[0], last[1], p_t, R_t)):
             pc, Rc, J = self.palm_fk(self.q_cmd)
             q_new, ep_n, er_n = tracking_step(pc, Rc, J, p_t, R_t, self.q_cmd, self.q_lower, self.q_upper, self.q_home,
                                               0.02, 0.1, 0.02, 0.05, 0.004)
             if ep_n > 0.03 or er_n > 0.3:
                 raise EpisodeFailure("unreachable", f"arm cannot follow the '{tg.phase}' motion (tracking error "
                                      f"{ep_n * 1000:.0f} mm, {np.degrees(er_n):.0f} deg)")
-            settled = float(np.abs(q_new - self.q_cmd).max()) < IK_SETTLED
+            settled = largest_change(q_new, self.q_cmd) < IK_SETTLED
             self.q_cmd = q_new
             self._ik_last = (np.array(p_t, dtype=float), np.array(R_t, dtype=float), settled)
         theta = self.theta_cmd
         held = tg.held
         if ctrl is not None:
-            self.contact = self.sensed_contacts(obs)
-            loading = held and ctrl.mode in ("hold", "pour") or ctrl.mode == "grip" and ctrl.loads_at_grip
+            centre = self.object_centre(obs)
+            self.contact = self.sensed_contacts(obs, centre)
+            follows_load = ctrl.loads_at_grip
+            loading = held and ctrl.mode in ("hold", "pour") or ctrl.mode == "grip" and follows_load
             if loading and self._steps % 5 == 0:   # with the controller's friction estimate (the prior at first)
                 prior = ObjectPrior(self.prior.mass, ctrl.regulator.mu, self.prior.force_limit)
-                self._f_wrench = wrench_need(obs.pad_pos[self.grasp_idx], self.object_centre(obs), prior, tg.accel,
+                self._f_wrench = wrench_need(obs.pad_pos[self.grasp_idx], centre, prior, tg.accel,
                                              self.cfg.grasp.margin_target)
-            n_det = len(getattr(ctrl.regulator, "detections_", ()))
-            load = sensed_load(obs.tactile, obs.pad_rot, self.grasp_idx) if ctrl.loads_at_grip else 0.0
+            detections = getattr(ctrl.regulator, "detections_", ())
+            n_det = len(detections)
+            load = sensed_load(obs.tactile, obs.pad_rot, self.grasp_idx) if follows_load else 0.0
             theta = ctrl.update(self.contact, tau=tg.tau, tactile=self.opt.tactile,
                                 wrench_need=self._f_wrench if loading else 0.0, load=load,
-                                readings=obs.tactile[self.grasp_idx] if ctrl.loads_at_grip else None)
-            if len(getattr(ctrl.regulator, "detections_", ())) > n_det:   # a slip detected: its time and finger
-                self.slip_detections.append((obs.t, int(self.grasp_idx[ctrl.regulator.detections_[-1][1]])))
+                                readings=obs.tactile[self.grasp_idx] if follows_load else None)
+            if len(detections) > n_det:   # a slip detected: its time and finger
+                self.slip_detections.append((obs.t, int(self.grasp_idx[detections[-1][1]])))
             self.theta_cmd = theta
         current = None
         if self.current_law is not None:

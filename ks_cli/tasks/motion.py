@@ -49,14 +49,17 @@ class PalmPath:
     duration: float
     offset: np.ndarray | None = None
 
+    def __post_init__(self) -> None:
+        self._off = np.zeros(3) if self.offset is None else np.asarray(self.offset, dtype=float)
+        self._line = self.p1 - self.p0
+
     def at(self, t: float) -> tuple[np.ndarray, np.ndarray, float]:
-        off = np.zeros(3) if self.offset is None else np.asarray(self.offset, dtype=float)
-        return palm_path_at(self.p0, self.q0, self.p1, self.q1, float(self.duration), off, self.offset is not None,
-                            float(t))
+        return palm_path_at(self.p0, self.q0, self.p1, self.q1, float(self.duration), self._off,
+                            self.offset is not None, float(t))
 
     def accel(self, t: float) -> np.ndarray:
         """Commanded Cartesian acceleration (m/s^2)."""
         T_ = max(self.duration, MIN_JERK_EPS)
         u = min(max(t / T_, 0.0), 1.0)
         sdd = (60 * u - 180 * u * u + 120 * u ** 3) / (T_ * T_)
-        return sdd * (self.p1 - self.p0)
+        return sdd * self._line

@@ -1,0 +1,86 @@
+"""The control step's small compiled helpers equal the numpy forms they replace, bit for bit."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ks_cli.control.grasp import grasp_matrix, skew
+from ks_cli.control.ik import largest_change, same_pose
+from ks_cli.sim.mechanics import BreakageMonitor
+from ks_cli.sim.monitors import _sane_state
+from ks_cli.sim.robot_handles import _clip_currents, as_rows, gather
+
+
+def test_as_rows_slices_progressions_and_gather_copies() -> None:
+    assert as_rows(np.array([3, 4, 5, 6])) == slice(3, 7, 1)
+    assert as_rows(np.array([28, 31, 34, 37, 40])) == slice(28, 41, 3)
+    assert as_rows(np.array([9])) == slice(9, 10, 1)
+    assert as_rows(np.array([], dtype=int)) == slice(0, 0)
+    for ids in ([14, 15, 17, 19], [5, 3, 1], [2, 2, 2]):
+        assert isinstance(as_rows(np.array(ids)), np.ndarray)
+    values = np.arange(60.0).reshape(20, 3)
+    for ids in ([3, 4, 5], [1, 4, 7, 10], [0, 2, 3]):
+        got = gather(values, as_rows(np.array(ids)))
+        np.testing.assert_array_equal(got, values[ids])
+        got[...] = -1.0   # a copy: the source is untouched
+        assert (values >= 0).all()
+
+
+def test_same_pose_and_largest_change_match_numpy() -> None:
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        p, R = rng.normal(size=3), rng.normal(size=(3, 3))
+        p2, R2 = p.copy(), R.copy()
+        if rng.random() < 0.5:
+            (p2 if rng.random() < 0.5 else R2).flat[0] += 1e-15 * rng.choice([1, 1e3])
+        expected = np.array_equal(p, p2) and np.array_equal(R, R2)
+        assert same_pose(p, R, p2, R2) == expected
+        q, q2 = rng.normal(size=7), rng.normal(size=7)
+        assert largest_change(q2, q) == float(np.abs(q2 - q).max())
+    nan = np.full(3, np.nan)
+    assert not same_pose(nan, np.eye(3), nan, np.eye(3))   # as np.array_equal: NaN is never equal
+    assert largest_change(np.array([0.0, np.nan]), np.zeros(2)) == np.inf   # NaN: never settled
+
+
+def test_grasp_matrix_equals_its_block_definition() -> None:
+    rng = np.random.default_rng(4)
+    pts, o = rng.normal(size=(3, 3)), rng.normal(size=3)
+    ref = np.zeros((6, 9))
+    for i in range(3):
+        ref[:3, 3 * i:3 * i + 3] = np.eye(3)
+        ref[3:, 3 * i:3 * i + 3] = skew(pts[i] - o)
+    np.testing.assert_array_equal(grasp_matrix(pts, o), ref)
+
+
+def test_current_clip_refuses_non_finite_and_equals_numpy() -> None:
+    limit = np.array([0.5, 1.0, 2.0])
+    cur = np.array([-3.0, 0.25, 7.0])
+    np.testing.assert_array_equal(_clip_currents(cur, limit), np.minimum(np.maximum(cur, -limit), limit))
+    for bad in (np.nan, np.inf, -np.inf):
+        assert _clip_currents(np.array([0.0, bad, 0.0]), limit) is None
+
+
+@pytest.mark.parametrize("case, ok", [((np.zeros(4), np.zeros(3)), True), ((np.zeros(4), np.array([0.0, 1e4, -1e4])), True),
+                                      ((np.zeros(4), np.array([0.0, 1.0001e4, 0.0])), False),
+                                      ((np.zeros(4), np.array([-2e4, 0.0, 0.0])), False),
+                                      ((np.array([0.0, np.nan, 0, 0]), np.zeros(3)), False),
+                                      ((np.zeros(4), np.array([np.inf, 0.0, 0.0])), False),
+                                      ((np.zeros(4), np.array([np.nan, 0.0, 0.0])), False)])
+def test_sane_state(case: tuple, ok: bool) -> None:
+    assert _sane_state(case[0], case[1], 1e4) is ok
+
+
+def test_breakage_filter_is_the_mean_of_its_ring() -> None:
+    """The filtered force is numpy's sum of the ring of the last three raw forces (in the ring's
+    order) over their number: the arithmetic of ``np.mean`` over that ring."""
+    mon = BreakageMonitor.__new__(BreakageMonitor)
+    mon.force_limit, mon.window_steps, mon.body = 10.0, 3, 1
+    mon.reset()
+    rng = np.random.default_rng(5)
+    raw = rng.random(40) * rng.choice([1e-3, 1.0, 1e3], 40)
+    ring = np.zeros(3)
+    for k in range(raw.size):
+        ring[k % 3] = raw[k]
+        n = min(k + 1, 3)
+        assert mon.update(raw[k], 0.001 * k) == float(np.mean(ring[:n]))
