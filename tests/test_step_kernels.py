@@ -84,3 +84,17 @@ def test_breakage_filter_is_the_mean_of_its_ring() -> None:
         ring[k % 3] = raw[k]
         n = min(k + 1, 3)
         assert mon.update(raw[k], 0.001 * k) == float(np.mean(ring[:n]))
+
+
+def test_balancing_forces_is_numpys_pinv_bit_for_bit() -> None:
+    """`balancing_forces` runs np.linalg.pinv's steps itself: the same numbers, for full-rank and
+    rank-deficient (two-contact) grasp matrices."""
+    from ks_cli.control.grasp import balancing_forces
+
+    rng = np.random.default_rng(6)
+    for _ in range(300):
+        n = int(rng.integers(2, 6))
+        G = grasp_matrix(rng.normal(size=(n, 3)) * 0.03, rng.normal(size=3) * 0.01)
+        w = rng.normal(size=6)
+        expected = (np.linalg.pinv(G, rcond=1e-6) @ w).reshape(-1, 3)
+        np.testing.assert_array_equal(balancing_forces(G, w), expected)

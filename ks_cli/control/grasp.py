@@ -89,8 +89,16 @@ def object_wrench(mass: float, acceleration: np.ndarray | None = None,
 
 
 def balancing_forces(G: np.ndarray, wrench: np.ndarray, rcond: float = 1e-6) -> np.ndarray:
-    """Minimum-norm contact forces ``pinv(G) w`` (first term of Eq. 11); shape (n, 3)."""
-    f = np.linalg.pinv(G, rcond=rcond) @ np.asarray(wrench, dtype=float)
+    """Minimum-norm contact forces ``pinv(G) w`` (first term of Eq. 11); shape (n, 3).
+
+    The pseudo-inverse is ``np.linalg.pinv``'s own steps for one real matrix (thin SVD, singular
+    values at most ``rcond`` times the largest dropped, ``V diag(1/s) U^T``): the same numbers
+    without its checks for stacks and complex input, which cost more than the SVD of a 6 x 3n G."""
+    u, s, vt = np.linalg.svd(np.asarray(G, dtype=float), full_matrices=False)
+    large = s > rcond * s.max()
+    s = np.divide(1, s, where=large, out=s)
+    s[~large] = 0
+    f = np.matmul(vt.T, s[:, None] * u.T) @ np.asarray(wrench, dtype=float)
     return f.reshape(-1, 3)
 
 
@@ -176,7 +184,7 @@ def squeeze_for_wrench(G: np.ndarray, wrench: np.ndarray, normals: np.ndarray, m
     fb = balancing_forces(G, wrench)
     cf = to_contact_frames(fb, normals)
     need = required_normal_force(cf[:, 1], mu, margin_target) - cf[:, 0]
-    return float(max(np.max(need), 0.0))
+    return max(float(need.max()), 0.0)
 
 
 def grip_weights(fingers: tuple[str, ...] | list[str]) -> np.ndarray:
