@@ -48,7 +48,7 @@ def test_shipped_studies_parse_with_disjoint_seeds():
     for name in SHIPPED:
         spec = load_study(name)
         conditions = {"slippery": (("slippery", (0.2,)),), "soft-produce": (("soft", (0.6, 1.0)),),
-                      "payload": (("payload", (100.0, 200.0)),)}
+                      "payload": (("payload", (200.0,)),)}
         assert spec.name == name and spec.conditions == conditions.get(name, (("nominal", (None,)),))
         if spec.report_seeds is not None and spec.calibration_seeds is not None:
             assert spec.report_seeds[1] < spec.calibration_seeds[0]
