@@ -9,7 +9,8 @@ from ks_cli.control.grasp import grasp_matrix, skew
 from ks_cli.control.ik import largest_change, same_pose
 from ks_cli.sim.mechanics import BreakageMonitor
 from ks_cli.sim.monitors import _sane_state
-from ks_cli.sim.robot_handles import _clip_currents, as_rows, gather
+from ks_cli.sim.robot_handles import _clip_currents
+from ks_cli.sim.rows import as_rows, gather
 
 
 def test_as_rows_slices_progressions_and_gather_copies() -> None:

@@ -31,7 +31,7 @@ import numpy as np
 
 from ks_cli.config import HandConfig
 from ks_cli.errors import KsError
-from ks_cli.sim.robot_handles import gather
+from ks_cli.sim.rows import gather
 from ks_cli.world.catalogue import ObjectSpec
 
 #: Failure kinds of an episode (``summary.failures`` counts them).
@@ -386,4 +386,3 @@ def _lowest_point(model: Any, data: Any, g: int) -> float:
     if int(model.geom_type[g]) == 4:      # ellipsoid: support function along -z
         return float(data.geom_xpos[g][2] - np.sqrt(np.sum((R[2, :] * size) ** 2)))
     return float(data.geom_xpos[g][2] - size[0])
-

@@ -19,25 +19,7 @@ from ks_cli.config import HandConfig
 from ks_cli.errors import KsError
 from ks_cli.sim.mjcf import MjcfFragment, compile_mjcf
 from ks_cli.sim.robot import RobotLayout, hand_fragment, robot_fragment, robot_layout
-
-
-def as_rows(ids: np.ndarray) -> slice | np.ndarray:
-    """Index ids (n,) as a slice when they form an increasing arithmetic progression, else the ids:
-    ``a[as_rows(ids)]`` holds the same elements as ``a[ids]`` without numpy's gather (a basic slice is
-    a view; `gather` copies it)."""
-    a = np.asarray(ids, dtype=int)
-    if a.size == 0:
-        return slice(0, 0)
-    step = int(a[1] - a[0]) if a.size > 1 else 1
-    if a[0] >= 0 and step > 0 and np.array_equal(a, a[0] + step * np.arange(a.size)):
-        return slice(int(a[0]), int(a[-1]) + 1, step)
-    return a
-
-
-def gather(values: np.ndarray, rows: slice | np.ndarray) -> np.ndarray:
-    """``values[rows]`` as a new array (`as_rows`)."""
-    out = values[rows]
-    return out.copy() if isinstance(rows, slice) else out
+from ks_cli.sim.rows import as_rows
 
 
 @dataclass(frozen=True)
