@@ -75,3 +75,30 @@ def test_backs_off_hard_above_the_ceiling():
     f = _frames(2.0)                      # the thumb presses with 2 N
     s = reg.update(f, DT, grip=W, load=0.1)
     assert s < 0.0 and reg.target_ < reg.grip_
+
+
+def test_the_learned_working_ratio_keeps_the_pinch_from_false_alarming():
+    """``ratio_tau`` > 0: a settled pinch whose pads read ratios around the prior's cone (0.36-0.70 on a
+    grape against mu 0.5) raises no onset, neither before the grasp settles (the cue is not armed)
+    nor after `learn_contact` (each pad's threshold is its working ratio plus 10 % of the cone); a
+    ratio rising past that is one onset. With the raw cue the same readings are an onset at once."""
+    cfg = SlipConfig(force_limit=25.0, ratio_tau=0.01)
+    raw = SlipRegulator(SlipConfig(force_limit=25.0), mu=0.5)
+    reg = SlipRegulator(cfg, mu=0.5)
+    work = np.array([[1.0, 0.70, 0.0], [0.5, 0.18, 0.0], [0.5, 0.30, 0.0]])   # ratios 0.70, 0.36, 0.60
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        noisy = work + rng.normal(0.0, 0.01, size=work.shape)
+        raw.update(_frames(1.0), DT, grip=W, load=0.05, readings=noisy)
+        reg.update(_frames(1.0), DT, grip=W, load=0.05, readings=noisy)
+    assert len(raw.detections_) >= 1
+    assert reg.detections_ == []
+    reg.learn_contact()
+    for _ in range(200):
+        reg.update(_frames(1.0), DT, grip=W, load=0.05, readings=work + rng.normal(0.0, 0.01, size=work.shape))
+    assert reg.detections_ == []
+    slipping = work.copy()
+    slipping[1, 1] = 0.23   # the index pad's ratio 0.46 > its threshold max(0.9 x 0.5, 0.36 + 0.1 x 0.5) = 0.45
+    for _ in range(50):
+        reg.update(_frames(1.0), DT, grip=W, load=0.05, readings=slipping)
+    assert len(reg.detections_) == 1 and reg.detections_[0][1] == 1

@@ -25,6 +25,14 @@ Every control step, per grasping contact ``i`` (readings in contact frames ``[F_
   sensor's own frame: a pad's face contact has the pad's normal), or the
   load rising faster than ``rate_threshold`` N/s (filtered over ``rate_tau`` s) while it uses more
   than half of the grip's friction capacity (incipient slip: the load grows faster than the grip).
+* **The pinch's own ratio** (``ratio_tau`` > 0). A tripod pinch's contacts are not antipodal: the
+  settled grip of a grape reads tangential/normal ratios of 0.36-0.70 in the pads' frames with no
+  slip at all, around the friction prior of 0.5, so the cone test above fires on the pinch itself
+  (~130 false onsets per trial). With ``ratio_tau`` > 0 the readings are low-passed over
+  ``ratio_tau`` s, the ratio cue is off until the grasp has settled (`learn_contact`, called when the
+  squeeze hands over to the hold), and a pad's threshold is then ``max((1 - detect_margin) mu,
+  r0_i + detect_margin mu)`` with ``r0_i`` its working ratio at that moment: a stuck contact reading
+  ``r0_i`` shows that the true friction is at least ``r0_i``, so only a rise beyond it is slip.
 * **Response.** At a slip onset the target jumps to ``(1 + boost) x`` the present grip,
   held for ``hold`` s and then relaxed with the time constant ``relax_time`` back to the
   load-following target: the least force that holds with the margin.
@@ -59,6 +67,8 @@ class SlipConfig:
     boost: float = 0.5           # on slip, the target jumps to (1 + boost) x the grip
     hold: float = 0.2            # s the boosted target is held
     relax_time: float = 0.3      # s: time constant of the relaxation to the load-following target
+    ratio_tau: float = 0.0       # s: > 0, the ratio cue on readings low-passed over this, armed at the settled
+                                 # grasp against each pad's learned working ratio (`learn_contact`); 0: raw, the prior's cone
 
 
 @dataclass
@@ -82,6 +92,21 @@ class SlipRegulator:
         self._slip = np.zeros(0, dtype=np.bool_)
         self._boost = 0.0             # the boosted grip level
         self._boost_t = -np.inf       # when it was set
+        self._rf: np.ndarray | None = None   # the low-passed readings (ratio_tau > 0)
+        self._thr: np.ndarray | None = None  # per-pad ratio thresholds once learned (ratio_tau > 0)
+
+    def learn_contact(self) -> None:
+        """The grasp has settled: each pad's present (low-passed) ratio is its working ratio ``r0_i``,
+        and the ratio cue is armed at ``max((1 - detect_margin) mu, r0_i + detect_margin mu)``
+        (module docstring; only with ``ratio_tau`` > 0)."""
+        c = self.config
+        if c.ratio_tau <= 0.0 or self._rf is None:
+            return
+        r = self._rf
+        fn = r[:, 0]
+        r0 = np.where(fn > c.floor, np.hypot(r[:, 1], r[:, 2]) / np.maximum(fn, 1e-9), 0.0)
+        self._thr = np.maximum((1.0 - c.detect_margin) * self.mu, r0 + c.detect_margin * self.mu)
+        self._slip = np.zeros(len(r0), dtype=np.bool_)
 
     def reset(self, s: float = 0.0) -> None:
         self.s = float(s)
@@ -108,7 +133,14 @@ class SlipRegulator:
         self._load += a * (load - self._load)
         self._load_rate += a * (d - self._load_rate)
         r = f if readings is None else np.ascontiguousarray(readings, dtype=float).reshape(-1, 3)
-        onset, ratio, level = _detect(f, r, self._slip, self.mu, c.detect_margin, c.floor, w)
+        if c.ratio_tau > 0.0:   # the low-passed readings, against the learned thresholds (module docstring)
+            self._rf = r.copy() if self._rf is None or self._rf.shape != r.shape else \
+                self._rf + dt / (c.ratio_tau + dt) * (r - self._rf)
+            r = self._rf
+            thr = self._thr if self._thr is not None and len(self._thr) == n else np.full(n, np.inf)
+        else:
+            thr = np.full(n, (1.0 - c.detect_margin) * self.mu)
+        onset, ratio, level = _detect(f, r, self._slip, thr, c.floor, w)
         capacity = self.mu * level / max(float(w.mean()), 1e-9)   # N of load the grip holds by friction
         rising = bool(self._load_rate > c.rate_threshold and self._load > 0.5 * capacity)
         if onset < 0 and rising and not self._rising:   # the load outgrows the grip: incipient slip
@@ -129,18 +161,18 @@ class SlipRegulator:
 
 
 @njit(cache=True)
-def _detect(f: np.ndarray, r: np.ndarray, slip: np.ndarray, mu: float, detect_margin: float, floor: float,
+def _detect(f: np.ndarray, r: np.ndarray, slip: np.ndarray, thr: np.ndarray, floor: float,
             w: np.ndarray) -> tuple[int, float, float]:
     """Update the per-contact slip flags (in place: a touching contact's tangential/normal ratio in
-    its sensor's frame, readings ``r``, within ``detect_margin`` of the cone); returns (the contact of
-    a slip onset this step or -1, its ratio, the grip ``w . F_n`` of the contact-frame forces ``f``)."""
+    its sensor's frame, readings ``r``, above its threshold ``thr``); returns (the contact of a slip
+    onset this step or -1, its ratio, the grip ``w . F_n`` of the contact-frame forces ``f``)."""
     onset, onset_ratio, level = -1, 0.0, 0.0
     for i in range(f.shape[0]):
         level += w[i] * f[i, 0]
         fn, t = r[i, 0], math.hypot(r[i, 1], r[i, 2])
         touching = fn > floor
         ratio = t / fn if touching else 0.0
-        now = touching and ratio > (1.0 - detect_margin) * mu
+        now = touching and ratio > thr[i]
         if now and not slip[i] and onset < 0:
             onset, onset_ratio = i, ratio
         slip[i] = now

@@ -237,6 +237,8 @@ class SynergyController:
         """Switch the hand law (class docstring); ``pour``: the grip force held while pouring (N)."""
         if mode not in MODES:
             raise ValueError(f"unknown hand-law mode {mode!r}; expected one of {MODES}")
+        if self.mode == "grip" and mode == "hold" and isinstance(self.regulator, SlipRegulator):
+            self.regulator.learn_contact()   # the settled grasp's working ratios (`ks_cli.control.slip`)
         self.mode = mode
         if pour_force is not None:
             self.pour_force = float(pour_force)

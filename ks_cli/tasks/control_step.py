@@ -71,6 +71,8 @@ class ControlStep:
         self.hand_model = hand_model if hand_model is not None else GeneratedHandModel(hand)
         self.grasp_idx = np.array([FINGER_ORDER.index(f) for f in cfg.grasp.fingers])
         self.grip_w = grip_weights(cfg.grasp.fingers)
+        acts = self.hand_model.finger_actuators
+        self.grasp_joints = np.array(sorted({int(a) for f in self.grasp_idx for a in acts[f]}), dtype=int)
         self.prior = ObjectPrior(mass=cfg.object.mass, friction=cfg.object.friction, force_limit=cfg.object.force_limit)
         self.q_home = q_home
         self.q_lower, self.q_upper = q_limits if q_limits is not None else (PANDA_LOWER, PANDA_UPPER)
@@ -88,6 +90,7 @@ class ControlStep:
         self._ik_last: tuple[np.ndarray, np.ndarray, bool] | None = None   # (target p, R, settled) of the last IK step
         self._contact_posture: tuple[np.ndarray, np.ndarray] | None = None   # (encoders, reference) at force onset
         self._grip_at_release = 0.0
+        self._s_onset: float | None = None   # the squeeze when the force loop took over after a guarded close
         self.slip_detections: list[tuple[float, int]] = []   # (s, pad) of the slip-aware regulator's detections
         self._force_err: list[np.ndarray] = []
         self._net_vs_analytic: list[np.ndarray] = []
@@ -112,7 +115,7 @@ class ControlStep:
             reg: Any = SlipConfig(force_limit=self.prior.force_limit, floor=sl.floor, margin_target=g.margin_target,
                                   safety=g.safety, gain=g.gain, max_rate=sl.max_rate, detect_margin=sl.detect_margin,
                                   rate_threshold=sl.rate_threshold, rate_tau=sl.rate_tau, boost=sl.boost,
-                                  hold=sl.hold, relax_time=sl.relax_time)
+                                  hold=sl.hold, relax_time=sl.relax_time, ratio_tau=sl.ratio_tau)
         else:
             reg = RegulatorConfig(force_min=g.force_min, force_max=g.force_max, force_limit=self.prior.force_limit,
                                   safety=g.safety, margin_target=g.margin_target, gain=g.gain, max_rate=0.05)
@@ -192,14 +195,21 @@ class ControlStep:
                 self._grip_at_release = ctrl.regulator.target_
             target = ctrl.regulator.target_ if force else self._grip_at_release * (1.0 - ctrl.release_u)
             f_des = law.desired_forces(target, self.grip_w, self.contact[:, 0])
-            surface = posture(ctrl.e_cmd - ctrl.squeeze_e(ctrl.s), self.ref.E, self.ref.theta0, self.hand.lower,
-                              self.hand.upper)   # the reference posture on the surface, no squeeze
+            # the reference posture on the surface, no squeeze; after a guarded close (the fingers stopped
+            # at the sensed surface, [grasp] contact_force) it follows the regulator's squeeze since the
+            # force loop took over, so that the soft position loop does not hold the fingers where they
+            # first touched: an object that rolls or relaxes in the pinch is followed, not let go
+            s_ref = ctrl.s if self._s_onset is None else self._s_onset
+            surface = posture(ctrl.e_cmd - ctrl.squeeze_e(s_ref), self.ref.E, self.ref.theta0, self.hand.lower,
+                              self.hand.upper)
             # the soft position loop holds the posture the encoders read when the force loop took
             # over (plus the reference's later changes, e.g. the manipulation via-point), not the
             # planned surface posture: a perceived size off by a millimetre would otherwise hide a
             # squeeze in the impedance that the force loop cannot take back
             if self._contact_posture is None:
                 self._contact_posture = (obs.hand_q.copy(), surface.copy())
+                if self.cfg.grasp.contact_force > 0:
+                    self._s_onset = float(ctrl.s)
             surface = self._contact_posture[0] + (surface - self._contact_posture[1])
             current = law.force(f_des, self.contact[:, 0], surface, obs.hand_q, obs.hand_qdot, self.dt)
             if force:
@@ -208,6 +218,7 @@ class ControlStep:
                 self._net_vs_analytic.append(law.network_[law.force_joints] - law.analytic_[law.force_joints])
             return current
         self._contact_posture = None
+        self._s_onset = None
         return law.position(theta, obs.hand_q, obs.hand_qdot)
 
     # ------------------------------------------------------------------ what it reports

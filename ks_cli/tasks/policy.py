@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from ks_cli.config import HandConfig
+from ks_cli.control.mapping import posture
 from ks_cli.control.synergy import SynergyReference, min_jerk
 from ks_cli.sim.env import Command, Observation
 from ks_cli.tasks.base import PlanContext, Task
@@ -205,22 +206,58 @@ class SynergyPolicy:
     def _run_close(self, seg: Close, obs: Observation) -> Iterator[Target]:
         """Close along the reference from the pre-grasp to e_g, the palm at the grasp pose.
 
-        A guarded close with the slip-aware regulator (``[grasp] regulation = "slip"``): the close
-        stops where a grasping pad first senses more than the regulator's floor, and the squeeze
-        (the force loop) takes the fingers on from the posture reached, not from the planned e_g
-        that a few millimetres of perceived size put inside a soft object."""
-        g = self.grasp
-        guarded = self.opt.tactile and self.cfg.grasp.regulation == "slip"
-        floor = float(self.cfg.slip.floor)
-        t0 = obs.t
+        The close is shared by every arm. With ``[grasp] close_speed`` > 0 it is time-warped so that
+        no grasping joint is commanded faster than that (rad/s): the plan's min-jerk close reaches
+        ~0.9 rad/s where the fingers meet a grape, and the impact alone then loads a soft berry
+        past its break limit (docs/tasks.md "Soft produce"); Romano et al. (2011) close at a constant
+        low speed until contact for the same reason.
+
+        With touch, a guarded close stops where a grasping pad senses more than ``[grasp]
+        contact_force`` on two consecutive steps (the slip-aware regulator without it: its
+        ``[slip] floor``), and the squeeze (the force loop) takes the fingers on from the posture
+        reached, not from the planned e_g that a few millimetres of perceived size put inside a soft
+        object."""
+        g, gcfg = self.grasp, self.cfg.grasp
+        guard = float(gcfg.contact_force) if gcfg.contact_force > 0 else (
+            float(self.cfg.slip.floor) if gcfg.regulation == "slip" else 0.0)
+        guarded = self.opt.tactile and guard > 0.0
+        cap = float(gcfg.close_speed) * self.dt   # rad per control step
+        ctrl, ref, hand = self.step_law.ctrl, self.ref, self.hand
+        joints = self.step_law.grasp_joints
+
+        def theta(tau: float) -> np.ndarray:
+            return posture(ctrl.plan.mean(tau), ref.E, ref.theta0, hand.lower, hand.upper)[joints]
+
+        def tau_of(u: float) -> float:
+            return seg.tau[0] + min_jerk(min(u, 1.0)) * (seg.tau[1] - seg.tau[0])
+
+        # two consecutive readings above the guard (one with the slip regulator's legacy floor guard)
+        need = 2 if gcfg.contact_force > 0 else 1
+        t0, u, above = obs.t, 0.0, 0
+        th = theta(tau_of(0.0)) if cap > 0 else None
         yield None
-        while obs.t - t0 < seg.duration:
-            u = (obs.t - t0) / seg.duration
-            tau = seg.tau[0] + min_jerk(u) * (seg.tau[1] - seg.tau[0])
-            if guarded and float(self.step_law.sensed_contacts(obs)[:, 0].max()) > floor:
-                self._close_tau = tau   # touched: the squeeze starts here
-                return
+        while True:
+            if th is None:   # the plan's close: by time
+                if obs.t - t0 >= seg.duration:
+                    return
+                u = (obs.t - t0) / seg.duration
+            tau = tau_of(u)
+            if guarded:
+                above = above + 1 if float(self.step_law.sensed_contacts(obs)[:, 0].max()) > guard else 0
+                if above >= need:
+                    self._close_tau = tau   # touched: the squeeze starts here
+                    return
             obs = yield Target(seg.phase, g.p_grasp, g.R, tau, False)
+            if th is not None:   # the speed cap: the next step moves no grasping joint by more than cap
+                if u >= 1.0:
+                    return
+                du = self.dt / seg.duration
+                th_next = theta(tau_of(u + du))
+                move = float(np.abs(th_next - th).max())
+                if move > cap:
+                    du *= cap / move
+                    th_next = theta(tau_of(u + du))
+                u, th = u + du, th_next
 
     def _run_squeeze(self, seg: Squeeze, obs: Observation) -> Iterator[Target]:
         """Touch: regulate until the grip settles above its floor. Fixed: ramp the squeeze in."""

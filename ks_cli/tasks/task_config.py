@@ -64,6 +64,10 @@ class GraspConfig:
                               # slide on the table, as when picking up a small object)
     regulation: str = "band"  # touch: "band" (the paper's force window force_min..force_max; ks_cli.control.grasp) or
                               # "slip" (load-following, slip-aware; ks_cli.control.slip)
+    close_speed: float = 0.0  # rad/s: the grasping fingers' commanded joint speed is capped at this during the close
+                              # (every arm: the close is shared); 0: the plan's min-jerk close, uncapped
+    contact_force: float = 0.0  # N: touch stops the close where a grasping pad senses more than this (a guarded
+                                # close, both regulators); 0: the band closes to e_g, the slip regulator stops at [slip] floor
 
 
 @dataclass(frozen=True)
@@ -79,6 +83,7 @@ class SlipSection:
     hold: float = 0.2             # s
     relax_time: float = 0.3       # s
     max_rate: float = 0.05        # synergy units per s: the squeeze's speed limit
+    ratio_tau: float = 0.0        # s: > 0, the ratio cue low-passed and armed at the settled grasp's working ratios
 
 
 @dataclass(frozen=True)
@@ -231,7 +236,9 @@ def parse_task_config(raw: dict[str, Any], source: str = "<config>") -> TaskConf
                         close_time=s.num("close_time", lo=0.0, lo_open=True),
                         grasp_height=s.num("grasp_height", lo=0.0),
                         table_clearance=s.num("table_clearance", lo=-0.02, hi=0.05),
-                        regulation=s.string("regulation", ("band", "slip"), optional=True, default="band"))
+                        regulation=s.string("regulation", ("band", "slip"), optional=True, default="band"),
+                        close_speed=s.num("close_speed", lo=0.0, optional=True, default=0.0),
+                        contact_force=s.num("contact_force", lo=0.0, optional=True, default=0.0))
     s.done()
     s = _Section(raw, "slip", path, optional=True)
     d = SlipSection()
@@ -244,7 +251,8 @@ def parse_task_config(raw: dict[str, Any], source: str = "<config>") -> TaskConf
                        hold=s.num("hold", lo=0.0, hi=5.0, optional=True, default=d.hold),
                        relax_time=s.num("relax_time", lo=0.0, lo_open=True, hi=10.0, optional=True,
                                         default=d.relax_time),
-                       max_rate=s.num("max_rate", lo=0.0, lo_open=True, optional=True, default=d.max_rate))
+                       max_rate=s.num("max_rate", lo=0.0, lo_open=True, optional=True, default=d.max_rate),
+                       ratio_tau=s.num("ratio_tau", lo=0.0, hi=1.0, optional=True, default=d.ratio_tau))
     s.done()
     if "thumb" not in grasp.fingers or len(grasp.fingers) < 2:
         raise KsError("task config [grasp] 'fingers' must include the thumb and at least one finger", path)
