@@ -3,7 +3,8 @@
 A soft grape (true break limit 0.6 N x U(0.9, 1.1), the ``soft`` study condition) is crushed by the
 plan's min-jerk close, which meets the berry at ~0.9 rad/s and runs the fingers on to the planned
 grasp posture e_g in position mode before any force regulation (peak object force 0.55-0.86 N at the
-close). With the grape's ``[grasp] close_speed`` (0.3 rad/s) and ``contact_force`` (0.1 N) the
+close). With the soft-produce config's (``ks_cli/data/grape_soft.toml``) ``[grasp] close_speed`` (0.3 rad/s)
+and ``contact_force`` (0.1 N) the
 close stops at the first sensed contact (0.10-0.22 N at the close on calibration seeds 1000-1039)
 and the force loop, capped at 0.8 x the soft class's 0.5 N prior, takes over from there.
 """
@@ -21,9 +22,10 @@ def _soft_grape(model_path, regulation: str, seed: int, *, plan_close: bool = Fa
     from ks_cli.io.synergy_model import load_synergy_model
     from ks_cli.studies.conditions import CONDITIONS
     from ks_cli.tasks.rollout import EpisodeOptions, run_episode
+    from ks_cli.resources import data_path
     from ks_cli.tasks.task_config import load_task_config
 
-    cfg = load_task_config("grape")
+    cfg = load_task_config("grape", data_path("grape_soft.toml"))
     grasp = dataclasses.replace(cfg.grasp, regulation=regulation)
     if plan_close:   # the plan's close: min-jerk, uncapped, unguarded (the slip regulator's floor guard aside)
         grasp = dataclasses.replace(grasp, close_speed=0.0, contact_force=0.0)
