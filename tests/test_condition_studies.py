@@ -1,4 +1,4 @@
-"""The condition studies of issue 22 (``soft-produce``, ``slippery``): their regression files are
+"""The condition studies of issue 22 (``soft-produce``, ``slippery``, ``payload``): their regression files are
 complete and consistent, pin the findings docs/tasks.md ("Conditions") reports, and the study
 runner reproduces their first seeds (slow)."""
 
@@ -11,9 +11,10 @@ from study_files import assert_cell_counts
 
 from ks_cli.config import load_hand
 from ks_cli.studies.regression import load_regression, record_disagreements, trial_record
+from ks_cli.tasks.registry import get_task
 
 REPO = Path(__file__).resolve().parents[1]
-STUDIES = ("soft-produce", "slippery")
+STUDIES = ("soft-produce", "slippery", "payload")
 
 
 def _file(name: str) -> dict:
@@ -54,19 +55,39 @@ def test_both_sets_are_hard_for_every_fixed_squeeze():
 
 
 def test_the_findings_the_docs_report():
-    """Touch wins on the slippery egg (disjoint intervals); the best fixed grip wins on soft produce at
-    1.0 N; nothing holds a 0.6 N berry. A lost effect changes these and fails here."""
+    """Touch wins on the slippery egg and on soft produce at both levels (disjoint intervals); at 1.0 N
+    both touch arms reach the issue's 95 % with a Wilson lower bound >= 0.9 and no crush; the fixed
+    grip breaks nearly every 0.6 N berry. A lost effect changes these and fails here."""
     slip = _file("slippery")
     band = _cell(slip, "report", "touch", 0.2, regulation="band")
     fixed = _cell(slip, "report", "fixed", 0.2)
     assert band["wilson"][0] > fixed["wilson"][1] and band["successes"] >= 25
     soft = _file("soft-produce")
-    fixed1 = _cell(soft, "report", "fixed", 1.0)
+    for level in (0.6, 1.0):
+        fixed = _cell(soft, "report", "fixed", level)
+        for reg in ("band", "slip"):
+            touch = _cell(soft, "report", "touch", level, regulation=reg)
+            assert touch["wilson"][0] > fixed["wilson"][1], (level, reg)
+            if level == 1.0:
+                assert touch["successes"] >= 95 and touch["wilson"][0] >= 0.9
+                assert touch["failures"].get("broken", 0) == 0
+    assert _cell(soft, "report", "fixed", 0.6)["failures"]["broken"] >= 95
+
+
+def test_payload_is_a_tie_between_touch_and_the_best_fixed_grip():
+    """Payload (200 g): the fixed grip fails both ways (drops below its best squeeze, pours above it),
+    and neither touch arm's interval clears the best fixed grip's (a tie, reported as one)."""
+    rep = _file("payload")
+    cal = {c["squeeze_mm"]: c for c in rep["cells"] if c["split"] == "calibration"}
+    lo, best, hi = (cal[k] for k in sorted(cal))
+    assert lo["failures"]["dropped"] > 60 and hi["failures"]["pour"] > 25 and best["successes"] > lo["successes"]
+    fixed = _cell(rep, "report", "fixed", 200.0)
     for reg in ("band", "slip"):
-        assert _cell(soft, "report", "touch", 1.0, regulation=reg)["wilson"][1] < fixed1["wilson"][0]
-        assert _cell(soft, "report", "touch", 0.6, regulation=reg)["successes"] <= 2
-    guarded = _cell(soft, "report", "touch", 0.6, regulation="slip")
-    assert guarded["failures"].get("broken", 0) < 20 < _cell(soft, "report", "touch", 0.6, regulation="band")["failures"]["broken"]
+        touch = _cell(rep, "report", "touch", 200.0, regulation=reg)
+        assert touch["wilson"][0] < fixed["wilson"][1] and fixed["wilson"][0] < touch["wilson"][1]
+    slip = _cell(rep, "report", "touch", 200.0, regulation="slip")
+    band = _cell(rep, "report", "touch", 200.0, regulation="band")
+    assert slip["failures"]["dropped"] < band["failures"]["dropped"] / 2 and slip["failures"]["pour"] > 20
 
 
 def test_the_docs_print_the_files_counts():
@@ -98,7 +119,8 @@ def test_the_first_two_seeds_reproduce_the_file(name, tmp_path_factory):
         if not stored:
             assert summary["split"] == "report" and summary["arm"] == "fixed"
             continue
+        breakable = get_task(summary["task"]).fragile   # the ketchup bottle: no per-trial peak-force match
         for g, e in zip([trial_record(r) for r in recs], stored[0]["trials"][:2], strict=True):
-            assert record_disagreements(g, e) == [], (name, summary["split"], summary["arm"], g["seed"])
+            assert record_disagreements(g, e, breakable=breakable) == [], (name, summary["split"], summary["arm"], g["seed"])
             compared += 1
     assert compared >= 2 * (len(rep["cells"]) - 1)

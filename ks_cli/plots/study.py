@@ -19,6 +19,7 @@ is hard when every squeeze fails somewhere).
 
 from __future__ import annotations
 
+import textwrap
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -28,6 +29,8 @@ import numpy as np
 from ks_cli.plots import pyplot, save_figure
 
 ARM_COLOURS = {"touch": "tab:blue", "fixed": "tab:orange"}
+#: The slip-aware regulator's touch arm, apart from the band's.
+SLIP_COLOUR = "tab:green"
 #: Failure kinds in colours apart from the arms'.
 KIND_COLOURS = ("tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:gray", "tab:olive", "tab:cyan", "tab:green",
                 "black")
@@ -44,6 +47,11 @@ def arm_label(cell: dict[str, Any]) -> str:
     return f"touch {reg}{lo:g}-{hi:g} N (prior {cell['force_limit_n']:g} N)"
 
 
+def _colour(cell: dict[str, Any]) -> str:
+    """An arm's colour: the fixed grip, touch with the band, touch with the slip-aware regulator."""
+    return SLIP_COLOUR if cell["arm"] == "touch" and cell.get("regulation") == "slip" else ARM_COLOURS[cell["arm"]]
+
+
 def _rate(c: dict[str, Any]) -> tuple[float, float, float]:
     p = c["successes"] / c["n"] if c["n"] else 0.0
     return p, p - c["wilson"][0], c["wilson"][1] - p
@@ -52,17 +60,17 @@ def _rate(c: dict[str, Any]) -> tuple[float, float, float]:
 def _panel_success(ax: Any, cells: list[dict[str, Any]]) -> None:
     levels = sorted({c["severity"] for c in cells if c["severity"] is not None})
     fixed = [c for c in cells if c["arm"] == "fixed"]
-    if levels:
+    if len(levels) > 1:   # success against severity (one level: the arms side by side, below)
         for label in dict.fromkeys(arm_label(c) for c in cells):
             cs = sorted((c for c in cells if arm_label(c) == label), key=lambda c: c["severity"])
             x = np.array([c["severity"] for c in cs])
             p = np.array([_rate(c)[0] for c in cs])
             ax.fill_between(x, [c["wilson"][0] for c in cs], [c["wilson"][1] for c in cs],
-                            color=ARM_COLOURS[cs[0]["arm"]], alpha=0.15, lw=0)
-            ax.plot(x, p, "o-", color=ARM_COLOURS[cs[0]["arm"]], lw=1.2, ms=4, label=label,
+                            color=_colour(cs[0]), alpha=0.15, lw=0)
+            ax.plot(x, p, "o-", color=_colour(cs[0]), lw=1.2, ms=4, label=label,
                     alpha=1.0 if cs[0]["arm"] == "touch" else 0.8)
         ax.set_xlabel("severity level")
-    elif len({c["squeeze_mm"] for c in fixed}) > 1:
+    elif not levels and len({c["squeeze_mm"] for c in fixed}) > 1:
         fs = sorted(fixed, key=lambda c: c["squeeze_mm"])
         x = np.array([c["squeeze_mm"] for c in fs])
         ax.fill_between(x, [c["wilson"][0] for c in fs], [c["wilson"][1] for c in fs], color=ARM_COLOURS["fixed"],
@@ -70,13 +78,13 @@ def _panel_success(ax: Any, cells: list[dict[str, Any]]) -> None:
         ax.plot(x, [_rate(c)[0] for c in fs], "o-", color=ARM_COLOURS["fixed"], ms=4, label="fixed grip")
         for c in cells:
             if c["arm"] == "touch":
-                ax.axhspan(c["wilson"][0], c["wilson"][1], color=ARM_COLOURS["touch"], alpha=0.12, lw=0)
-                ax.axhline(_rate(c)[0], color=ARM_COLOURS["touch"], lw=1.0, label=arm_label(c))
+                ax.axhspan(c["wilson"][0], c["wilson"][1], color=_colour(c), alpha=0.12, lw=0)
+                ax.axhline(_rate(c)[0], color=_colour(c), lw=1.0, label=arm_label(c))
         ax.set_xlabel("fixed squeeze (mm)")
     else:
         for i, c in enumerate(cells):
             p, lo, hi = _rate(c)
-            ax.errorbar([i], [p], yerr=[[lo], [hi]], fmt="o", color=ARM_COLOURS[c["arm"]], capsize=4,
+            ax.errorbar([i], [p], yerr=[[lo], [hi]], fmt="o", color=_colour(c), capsize=4,
                         label=arm_label(c))
         ax.set_xticks(range(len(cells)), [arm_label(c).split(" (")[0] for c in cells], fontsize=7)
         ax.set_xlim(-0.7, len(cells) - 0.3)
@@ -150,8 +158,8 @@ def plot_study(path: str | Path, cells: Sequence[dict[str, Any]], title: str = "
         _panel_success(axes[r, j], cs)
         axes[r, j].set_title(f"{task}: {cond}" + (", report seeds" if sweeps else ""), fontsize=9)
         _panel_failures(axes[r + 1, j], cs, kinds)
-    if title:
-        fig.suptitle(title, fontsize=10)
+    if title:   # wrapped to the figure's width (about 14 characters per inch at this size)
+        fig.suptitle("\n".join(textwrap.wrap(title, int(14 * fig.get_figwidth()))), fontsize=10)
     fig.tight_layout()
     return save_figure(fig, path)
 
