@@ -101,15 +101,17 @@ def test_the_docs_print_the_files_counts():
 @pytest.mark.slow
 @pytest.mark.parametrize("name", STUDIES)
 def test_the_first_two_seeds_reproduce_the_file(name, tmp_path_factory):
-    """The study runner reruns the first two calibration and report seeds of every cell (the fixed report
-    cell only when its squeeze, chosen on those two seeds, is the stored one)."""
+    """The study runner reruns the first two calibration and report seeds of every cell (the payload's
+    first one: its ketchup trials are the suite's longest; the fixed report cell only when its squeeze,
+    chosen on those seeds, is the stored one)."""
     from ks_cli.parallel import UnitPool
     from ks_cli.studies.runner import run_study
     from ks_cli.studies.spec import load_study
 
     rep = _file(name)
+    seeds = 1 if name == "payload" else 2
     train_dir = tmp_path_factory.getbasetemp() / "report_train"   # shared with the trial report's test
-    result = run_study(load_study(name).with_trials(2), hand=load_hand(), pool=UnitPool(workers=2),
+    result = run_study(load_study(name).with_trials(seeds), hand=load_hand(), pool=UnitPool(workers=2),
                        train_dir=train_dir)
     compared = 0
     for summary, _key, recs in result.cell_groups():
@@ -120,7 +122,7 @@ def test_the_first_two_seeds_reproduce_the_file(name, tmp_path_factory):
             assert summary["split"] == "report" and summary["arm"] == "fixed"
             continue
         breakable = get_task(summary["task"]).fragile   # the ketchup bottle: no per-trial peak-force match
-        for g, e in zip([trial_record(r) for r in recs], stored[0]["trials"][:2], strict=True):
+        for g, e in zip([trial_record(r) for r in recs], stored[0]["trials"][:seeds], strict=True):
             assert record_disagreements(g, e, breakable=breakable) == [], (name, summary["split"], summary["arm"], g["seed"])
             compared += 1
-    assert compared >= 2 * (len(rep["cells"]) - 1)
+    assert compared >= seeds * (len(rep["cells"]) - 1)

@@ -20,9 +20,9 @@ def _soft_grape(model_path, regulation: str, seed: int, *, plan_close: bool = Fa
     from ks_cli.config import load_hand
     from ks_cli.control.synergy import reference_from_model
     from ks_cli.io.synergy_model import load_synergy_model
+    from ks_cli.resources import data_path
     from ks_cli.studies.conditions import CONDITIONS
     from ks_cli.tasks.rollout import EpisodeOptions, run_episode
-    from ks_cli.resources import data_path
     from ks_cli.tasks.task_config import load_task_config
 
     cfg = load_task_config("grape", data_path("grape_soft.toml"))

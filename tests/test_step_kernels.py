@@ -99,3 +99,4 @@ def test_balancing_forces_is_numpys_pinv_bit_for_bit() -> None:
         w = rng.normal(size=6)
         expected = (np.linalg.pinv(G, rcond=1e-6) @ w).reshape(-1, 3)
         np.testing.assert_array_equal(balancing_forces(G, w), expected)
+    assert balancing_forces(grasp_matrix(np.zeros((0, 3)), np.zeros(3)), np.ones(6)).shape == (0, 3)

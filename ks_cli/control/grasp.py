@@ -94,7 +94,10 @@ def balancing_forces(G: np.ndarray, wrench: np.ndarray, rcond: float = 1e-6) -> 
     The pseudo-inverse is ``np.linalg.pinv``'s own steps for one real matrix (thin SVD, singular
     values at most ``rcond`` times the largest dropped, ``V diag(1/s) U^T``): the same numbers
     without its checks for stacks and complex input, which cost more than the SVD of a 6 x 3n G."""
-    u, s, vt = np.linalg.svd(np.asarray(G, dtype=float), full_matrices=False)
+    G = np.asarray(G, dtype=float)
+    if G.size == 0:   # no contacts: no forces (as pinv of an empty matrix)
+        return np.zeros((0, 3))
+    u, s, vt = np.linalg.svd(G, full_matrices=False)
     large = s > rcond * s.max()
     s = np.divide(1, s, where=large, out=s)
     s[~large] = 0
