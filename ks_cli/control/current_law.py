@@ -51,14 +51,13 @@ class CurrentLaw:
                  network: Any = None, integral_gain: float = 2.0, impedance: float = 0.5,
                  contact_threshold: float = 0.15, grip_weights: np.ndarray | None = None,
                  check_every: int = 10, hand_model: Any = None) -> None:
-        from ks_cli.control.hand_model import GeneratedHandModel
+        from ks_cli.control.hand_model import GeneratedHandModel, grasp_actuators
 
         self.hand, self.params, self.kp, self.kv, self.network = hand, params, float(kp), float(kv), network
         self.grasp_idx = np.asarray(grasp_idx, dtype=int)
         # the hand's kinematics (`ks_cli.control.hand_model`): pad frames and the pad-point Jacobian
         self._model = hand_model if hand_model is not None else GeneratedHandModel(hand)
-        acts = self._model.finger_actuators
-        self.force_joints = np.array(sorted({int(a) for f in self.grasp_idx for a in acts[f]}), dtype=int)
+        self.force_joints = grasp_actuators(self._model, self.grasp_idx)
         self.ki = float(integral_gain)
         self.impedance = float(impedance)
         self.contact_threshold = float(contact_threshold)

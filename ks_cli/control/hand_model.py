@@ -92,6 +92,11 @@ class GeneratedHandModel:
         return out
 
 
+def grasp_actuators(model: HandModel, fingers: np.ndarray) -> np.ndarray:
+    """The actuators (sorted, each once) that move the pads of ``fingers`` (finger indices)."""
+    return np.array(sorted({int(a) for f in fingers for a in model.finger_actuators[int(f)]}), dtype=int)
+
+
 def grasp_centre(model: HandModel, theta: np.ndarray) -> np.ndarray:
     """The TCP (3,) in the palm frame: midway between the thumb pad and the mean of the index and
     middle pads at ``theta`` (the generated robot's ``tcp`` site at the nominal posture)."""

@@ -64,15 +64,14 @@ class ControlStep:
                  dt: float, q_home: np.ndarray, hand0: np.ndarray, *, hand_model: Any = None,
                  q_limits: tuple[np.ndarray, np.ndarray] | None = None) -> None:
         from ks_cli.control.arm_kinematics import PANDA_LOWER, PANDA_UPPER
-        from ks_cli.control.hand_model import GeneratedHandModel
+        from ks_cli.control.hand_model import GeneratedHandModel, grasp_actuators
 
         self.cfg, self.hand, self.ref, self.opt, self.palm_fk, self.dt = cfg, hand, ref, options, palm_fk, dt
         # the robot's own model of its hand (`ks_cli.control.hand_model`; default: the generated hand's)
         self.hand_model = hand_model if hand_model is not None else GeneratedHandModel(hand)
         self.grasp_idx = np.array([FINGER_ORDER.index(f) for f in cfg.grasp.fingers])
         self.grip_w = grip_weights(cfg.grasp.fingers)
-        acts = self.hand_model.finger_actuators
-        self.grasp_joints = np.array(sorted({int(a) for f in self.grasp_idx for a in acts[f]}), dtype=int)
+        self.grasp_joints = grasp_actuators(self.hand_model, self.grasp_idx)
         self.prior = ObjectPrior(mass=cfg.object.mass, friction=cfg.object.friction, force_limit=cfg.object.force_limit)
         self.q_home = q_home
         self.q_lower, self.q_upper = q_limits if q_limits is not None else (PANDA_LOWER, PANDA_UPPER)

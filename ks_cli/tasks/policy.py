@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from ks_cli.config import HandConfig
+from ks_cli.control.ik import largest_change
 from ks_cli.control.mapping import posture
 from ks_cli.control.synergy import SynergyReference, min_jerk
 from ks_cli.sim.env import Command, Observation
@@ -253,7 +254,7 @@ class SynergyPolicy:
                     return
                 du = self.dt / seg.duration
                 th_next = theta(tau_of(u + du))
-                move = float(np.abs(th_next - th).max())
+                move = largest_change(th_next, th)
                 if move > cap:
                     du *= cap / move
                     th_next = theta(tau_of(u + du))
