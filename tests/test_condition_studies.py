@@ -38,7 +38,7 @@ def test_the_regression_file_is_complete_and_consistent(name):
     assert rep["study"] == name
     for c in rep["cells"]:
         lo, hi = spec.report_seeds if c["split"] == "report" else spec.calibration_seeds
-        assert c["seeds"] == [lo, hi] and c["n"] == 100
+        assert c["seeds"] == [lo, hi] and c["n"] == hi - lo + 1
         assert_cell_counts(c, lo, hi)
     levels = set(spec.conditions[0][1])
     squeezes = {c["squeeze_mm"] for c in rep["cells"] if c["split"] == "calibration"}
