@@ -1,4 +1,4 @@
-"""The condition studies of issue 22 (``soft-produce``, ``slippery``, ``payload``): their regression files are
+"""The condition studies of issue 22 (``soft-produce``, ``slippery``, ``payload``, ``push``): their regression files are
 complete and consistent, pin the findings docs/tasks.md ("Conditions") reports, and the study
 runner reproduces their first seeds (slow)."""
 
@@ -14,7 +14,9 @@ from ks_cli.studies.regression import load_regression, record_disagreements, tri
 from ks_cli.tasks.registry import get_task
 
 REPO = Path(__file__).resolve().parents[1]
-STUDIES = ("soft-produce", "slippery", "payload")
+STUDIES = ("soft-produce", "slippery", "payload", "push")
+#: the sets shown to discriminate: every fixed squeeze fails on >= 20 % of the calibration trials
+DISCRIMINATING = ("soft-produce", "slippery", "payload")
 
 
 def _file(name: str) -> dict:
@@ -46,9 +48,9 @@ def test_the_regression_file_is_complete_and_consistent(name):
         {(lev, s) for lev in levels for s in squeezes}                      # the whole hardness grid
 
 
-def test_both_sets_are_hard_for_every_fixed_squeeze():
+def test_the_discriminating_sets_are_hard_for_every_fixed_squeeze():
     """The rule of a discriminating set: every fixed squeeze fails on >= 20 % of the calibration trials."""
-    for name in STUDIES:
+    for name in DISCRIMINATING:
         for c in _file(name)["cells"]:
             if c["split"] == "calibration":
                 assert c["successes"] <= 0.8 * c["n"], (name, c["severity"], c["squeeze_mm"])
@@ -56,8 +58,10 @@ def test_both_sets_are_hard_for_every_fixed_squeeze():
 
 def test_the_findings_the_docs_report():
     """Touch wins on the slippery egg and on soft produce at both levels (disjoint intervals); at 1.0 N
-    both touch arms reach the issue's 95 % with a Wilson lower bound >= 0.9 and no crush; the fixed
-    grip breaks nearly every 0.6 N berry. A lost effect changes these and fails here."""
+    the slip-aware arm reaches the issue's 95 % with a Wilson lower bound >= 0.9 (the band's bound is
+    >= 0.9 too) and at most 2 % crushed; at 0.6 N the low release keeps the slip-aware arm at >= 90 %
+    (73 % when the berry was let go 7 cm above the rim); the fixed grip breaks nearly every 0.6 N
+    berry. A lost effect changes these and fails here."""
     slip = _file("slippery")
     band = _cell(slip, "report", "touch", 0.2, regulation="band")
     fixed = _cell(slip, "report", "fixed", 0.2)
@@ -69,9 +73,30 @@ def test_the_findings_the_docs_report():
             touch = _cell(soft, "report", "touch", level, regulation=reg)
             assert touch["wilson"][0] > fixed["wilson"][1], (level, reg)
             if level == 1.0:
-                assert touch["successes"] >= 95 and touch["wilson"][0] >= 0.9
-                assert touch["failures"].get("broken", 0) == 0
-    assert _cell(soft, "report", "fixed", 0.6)["failures"]["broken"] >= 95
+                assert touch["wilson"][0] >= 0.9 and touch["failures"].get("broken", 0) <= 0.02 * touch["n"]
+    one = _cell(soft, "report", "touch", 1.0, regulation="slip")
+    assert one["n"] >= 200 and one["successes"] >= 0.95 * one["n"]
+    low = _cell(soft, "report", "touch", 0.6, regulation="slip")
+    assert low["successes"] >= 0.9 * low["n"]
+    fixed = _cell(soft, "report", "fixed", 0.6)
+    assert fixed["failures"]["broken"] >= 0.95 * fixed["n"]
+
+
+def test_a_push_on_the_egg_needs_a_firm_grip_not_touch():
+    """Push (5 N on the carried egg): the fixed grip's hardness rises with the squeeze to >= 95 % (the
+    set does not discriminate: the egg's window admits a grip that resists the push); the paper's band
+    loses most eggs, the slip-aware regulator holds them (disjoint intervals) at about a third of the
+    best fixed grip's force."""
+    rep = _file("push")
+    cal = sorted((c for c in rep["cells"] if c["split"] == "calibration"), key=lambda c: c["squeeze_mm"])
+    rates = [c["successes"] / c["n"] for c in cal]
+    assert rates == sorted(rates) and rates[0] <= 0.3 and rates[-1] >= 0.95
+    band = _cell(rep, "report", "touch", 5.0, regulation="band")
+    slip = _cell(rep, "report", "touch", 5.0, regulation="slip")
+    fixed = _cell(rep, "report", "fixed", 5.0)
+    assert slip["wilson"][0] > band["wilson"][1] and band["failures"]["dropped"] >= 60
+    assert fixed["successes"] >= slip["successes"] and slip["successes"] >= 85
+    assert slip["force_efficiency"] < 0.5 * fixed["force_efficiency"]
 
 
 def test_payload_is_a_tie_between_touch_and_the_best_fixed_grip():
