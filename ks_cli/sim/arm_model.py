@@ -22,10 +22,7 @@ class ArmModel:
         self._dkin = mujoco.MjData(model)
         self._jp = np.zeros((3, model.nv))
         self._jr = np.zeros((3, model.nv))
-        a = np.asarray(handles.arm_dof, dtype=int)   # the arm's Jacobian columns: a slice when contiguous
-        self._arm_cols = (slice(int(a[0]), int(a[-1]) + 1) if a.size and np.array_equal(a, np.arange(a[0], a[-1] + 1))
-                          else a)
-        self._n_arm = int(a.size)
+        self._n_arm = int(np.asarray(handles.arm_dof).size)
 
     def palm_fk(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Palm position (3,), rotation (3, 3) (world) and its arm Jacobian (6, 7) ``[J_v; J_w]`` at ``q``."""
@@ -37,7 +34,7 @@ class ArmModel:
         mujoco.mj_comPos(self.model, dk)
         site = self.h.palm_site
         mujoco.mj_jacSite(self.model, dk, self._jp, self._jr, site)
-        cols = self._arm_cols
+        cols = self.h.rows.arm_dof   # the arm's Jacobian columns (a slice where they can be)
         J = np.empty((6, self._n_arm))
         J[:3] = self._jp[:, cols]
         J[3:] = self._jr[:, cols]
