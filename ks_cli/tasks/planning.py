@@ -110,7 +110,9 @@ def plan_hand(per: PerceivedScene, cfg: TaskConfig, hand: HandConfig, ref: Syner
     kp = hand.servo.kp
     dtheta = np.abs(ref.E @ mp.squeeze_direction) / max(mp.aperture_rate, 1e-9)   # rad per m, per joint
     s_max = float(0.9 * np.min(hand_torque_limit(hand) / kp / np.maximum(dtheta, 1e-9)))
-    clearance = 0.025 if style == "top" else 0.03
+    # the pre-grasp opening: the fingertips this far outside the perceived surface ([grasp]
+    # open_clearance; 0: 25 mm for a top grasp, 30 mm for a side grasp)
+    clearance = cfg.grasp.open_clearance or (0.025 if style == "top" else 0.03)
     e_open = mp.squeeze(-clearance)
     # the closure runs along the grasp's closing direction de: via-points on the line from the
     # pre-grasp opening to e_g (min-jerk spaced), so that the fingers reach the surface together
