@@ -1,4 +1,5 @@
-"""The condition studies of issue 22 (``soft-produce``, ``slippery``, ``payload``, ``push``): their regression files are
+"""The condition studies of issue 22 (``soft-produce``, ``slippery``, ``payload``, ``push``, ``egg-stress``): their
+regression files are
 complete and consistent, pin the findings docs/tasks.md ("Conditions") reports, and the study
 runner reproduces their first seeds (slow)."""
 
@@ -14,7 +15,7 @@ from ks_cli.studies.regression import load_regression, record_disagreements, tri
 from ks_cli.tasks.registry import get_task
 
 REPO = Path(__file__).resolve().parents[1]
-STUDIES = ("soft-produce", "slippery", "payload", "push")
+STUDIES = ("soft-produce", "slippery", "payload", "push", "egg-stress")
 #: the sets shown to discriminate: every fixed squeeze fails on >= 20 % of the calibration trials
 DISCRIMINATING = ("soft-produce", "slippery", "payload")
 
@@ -42,10 +43,9 @@ def test_the_regression_file_is_complete_and_consistent(name):
         lo, hi = spec.report_seeds if c["split"] == "report" else spec.calibration_seeds
         assert c["seeds"] == [lo, hi] and c["n"] == hi - lo + 1
         assert_cell_counts(c, lo, hi)
-    levels = set(spec.conditions[0][1])
     squeezes = {c["squeeze_mm"] for c in rep["cells"] if c["split"] == "calibration"}
-    assert {(c["severity"], c["squeeze_mm"]) for c in rep["cells"] if c["split"] == "calibration"} == \
-        {(lev, s) for lev in levels for s in squeezes}                      # the whole hardness grid
+    assert {(c["condition"], c["severity"], c["squeeze_mm"]) for c in rep["cells"] if c["split"] == "calibration"} == \
+        {(cond, lev, s) for cond, levels in spec.conditions for lev in levels for s in squeezes}   # the whole hardness grid
 
 
 def test_the_discriminating_sets_are_hard_for_every_fixed_squeeze():
@@ -57,11 +57,11 @@ def test_the_discriminating_sets_are_hard_for_every_fixed_squeeze():
 
 
 def test_the_findings_the_docs_report():
-    """Touch wins on the slippery egg and on soft produce at both levels (disjoint intervals); at 1.0 N
-    the slip-aware arm reaches the issue's 95 % with a Wilson lower bound >= 0.9 (the band's bound is
-    >= 0.9 too) and at most 2 % crushed; at 0.6 N the low release keeps the slip-aware arm at >= 90 %
-    (73 % when the berry was let go 7 cm above the rim); the fixed grip breaks nearly every 0.6 N
-    berry. A lost effect changes these and fails here."""
+    """Touch wins on the slippery egg and on soft produce at both levels (disjoint intervals). On soft
+    produce both touch arms reach the issue's target at both levels: >= 95 % of N >= 200 berries, a
+    Wilson lower bound >= 0.9 and no berry crushed (with the 25 mm pre-grasp opening the thumb crushed
+    3-13 of 200 in the descent); the fixed grip breaks nearly every 0.6 N berry. A lost effect changes
+    these and fails here."""
     slip = _file("slippery")
     band = _cell(slip, "report", "touch", 0.2, regulation="band")
     fixed = _cell(slip, "report", "fixed", 0.2)
@@ -72,12 +72,8 @@ def test_the_findings_the_docs_report():
         for reg in ("band", "slip"):
             touch = _cell(soft, "report", "touch", level, regulation=reg)
             assert touch["wilson"][0] > fixed["wilson"][1], (level, reg)
-            if level == 1.0:
-                assert touch["wilson"][0] >= 0.9 and touch["failures"].get("broken", 0) <= 0.02 * touch["n"]
-    one = _cell(soft, "report", "touch", 1.0, regulation="slip")
-    assert one["n"] >= 200 and one["successes"] >= 0.95 * one["n"]
-    low = _cell(soft, "report", "touch", 0.6, regulation="slip")
-    assert low["successes"] >= 0.9 * low["n"]
+            assert touch["n"] >= 200 and touch["successes"] >= 0.95 * touch["n"] and touch["wilson"][0] >= 0.9
+            assert "broken" not in touch["failures"], (level, reg, touch["failures"])
     fixed = _cell(soft, "report", "fixed", 0.6)
     assert fixed["failures"]["broken"] >= 0.95 * fixed["n"]
 
@@ -97,6 +93,22 @@ def test_a_push_on_the_egg_needs_a_firm_grip_not_touch():
     assert slip["wilson"][0] > band["wilson"][1] and band["failures"]["dropped"] >= 60
     assert fixed["successes"] >= slip["successes"] and slip["successes"] >= 85
     assert slip["force_efficiency"] < 0.5 * fixed["force_efficiency"]
+
+
+def test_the_egg_stress_conditions_do_not_need_touch():
+    """Egg stress (1 m/s carry, 5 mm size error, motors 20 % off): on each condition the hardness rises
+    from <= 10 % at 8 mm to >= 95 % at 16 mm (not discriminating), every arm holds >= 95 of 100 report
+    eggs, and the slip-aware regulator holds them with less force than the band (efficiency < 0.8 x the
+    band's)."""
+    rep = _file("egg-stress")
+    for cond, level in (("fast_carry", 1.0), ("size_error", 5.0), ("motor_mismatch", 20.0)):
+        cells = [c for c in rep["cells"] if c["condition"] == cond and c["severity"] == level]
+        cal = {c["squeeze_mm"]: c for c in cells if c["split"] == "calibration"}
+        assert cal[8.0]["successes"] <= 10 and cal[16.0]["successes"] >= 95, cond
+        report = [c for c in cells if c["split"] == "report"]
+        assert len(report) == 3 and all(c["successes"] >= 95 for c in report), cond
+        band, slip = ([c for c in report if c.get("regulation") == r][0] for r in ("band", "slip"))
+        assert slip["force_efficiency"] < 0.8 * band["force_efficiency"], cond
 
 
 def test_payload_is_a_tie_between_touch_and_the_best_fixed_grip():
@@ -126,22 +138,23 @@ def test_the_docs_print_the_files_counts():
 @pytest.mark.slow
 @pytest.mark.parametrize("name", STUDIES)
 def test_the_first_two_seeds_reproduce_the_file(name, tmp_path_factory):
-    """The study runner reruns the first two calibration and report seeds of every cell (the payload's
-    first one: its ketchup trials are the suite's longest; the fixed report cell only when its squeeze,
+    """The study runner reruns the first two calibration and report seeds of every cell (the first one of
+    the payload, whose ketchup trials are the suite's longest, and of egg-stress, whose 21 cells and four
+    motor-set calibrations would double it; the fixed report cell only when its squeeze,
     chosen on those seeds, is the stored one)."""
     from ks_cli.parallel import UnitPool
     from ks_cli.studies.runner import run_study
     from ks_cli.studies.spec import load_study
 
     rep = _file(name)
-    seeds = 1 if name == "payload" else 2
+    seeds = 1 if name in ("payload", "egg-stress") else 2
     train_dir = tmp_path_factory.getbasetemp() / "report_train"   # shared with the trial report's test
     result = run_study(load_study(name).with_trials(seeds), hand=load_hand(), pool=UnitPool(workers=2),
                        train_dir=train_dir)
     compared = 0
     for summary, _key, recs in result.cell_groups():
         stored = [c for c in rep["cells"] if c["split"] == summary["split"] and c["arm"] == summary["arm"]
-                  and c["severity"] == summary["severity"] and c.get("regulation") == summary.get("regulation")
+                  and c["condition"] == summary["condition"] and c["severity"] == summary["severity"] and c.get("regulation") == summary.get("regulation")
                   and c.get("squeeze_mm") == summary.get("squeeze_mm")]
         if not stored:
             assert summary["split"] == "report" and summary["arm"] == "fixed"
@@ -150,4 +163,5 @@ def test_the_first_two_seeds_reproduce_the_file(name, tmp_path_factory):
         for g, e in zip([trial_record(r) for r in recs], stored[0]["trials"][:seeds], strict=True):
             assert record_disagreements(g, e, breakable=breakable) == [], (name, summary["split"], summary["arm"], g["seed"])
             compared += 1
-    assert compared >= seeds * (len(rep["cells"]) - 1)
+    fixed_report = sum(c["split"] == "report" and c["arm"] == "fixed" for c in rep["cells"])
+    assert compared >= seeds * (len(rep["cells"]) - fixed_report)
