@@ -1,7 +1,6 @@
-"""The condition studies of issue 22 (``soft-produce``, ``slippery``, ``payload``, ``push``, ``egg-stress``): their
-regression files are
-complete and consistent, pin the findings docs/tasks.md ("Conditions") reports, and the study
-runner reproduces their first seeds (slow)."""
+"""The condition studies of issue 22 (``soft-produce``, ``slippery``, ``payload``, ``push``, ``egg-stress``):
+their regression files are complete and consistent, pin the findings docs/tasks.md ("Conditions")
+reports, and the study runner reproduces their first seeds (slow)."""
 
 from __future__ import annotations
 
@@ -139,8 +138,8 @@ def test_the_docs_print_the_files_counts():
 @pytest.mark.parametrize("name", STUDIES)
 def test_the_first_two_seeds_reproduce_the_file(name, tmp_path_factory):
     """The study runner reruns the first two calibration and report seeds of every cell (the first one of
-    the payload, whose ketchup trials are the suite's longest, and of egg-stress, whose 21 cells and four
-    motor-set calibrations would double it; the fixed report cell only when its squeeze,
+    the payload and of egg-stress, for the suite's time: ketchup trials are its longest, and egg-stress
+    has 21 cells and four motor-set calibrations; the fixed report cell only when its squeeze,
     chosen on those seeds, is the stored one)."""
     from ks_cli.parallel import UnitPool
     from ks_cli.studies.runner import run_study
