@@ -33,6 +33,8 @@ def _raw(task="egg"):
     ("grasp", "fingers", ["index", "middle"], "must include the thumb"),
     ("object", "position", [0.5], "'position' must be a list of 2 numbers"),
     ("object", "mass", "heavy", "'mass' must be a number"),
+    ("grasp", "open_clearance", 0.1, "'open_clearance' must be <= 0.06"),
+    ("grasp", "open_clearance", -0.01, "'open_clearance' must be >= 0"),
 ])
 def test_bad_values(section, key, value, message):
     raw = _raw()
