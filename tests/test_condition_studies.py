@@ -24,11 +24,12 @@ def _file(name: str) -> dict:
 
 
 def _cell(rep: dict, split: str, arm: str, severity: float, *, squeeze_mm: float | None = None,
-          regulation: str | None = None) -> dict:
+          regulation: str | None = None, condition: str | None = None) -> dict:
     found = [c for c in rep["cells"] if c["split"] == split and c["arm"] == arm and c["severity"] == severity
              and (squeeze_mm is None or c.get("squeeze_mm") == squeeze_mm)
-             and (regulation is None or c.get("regulation") == regulation)]
-    assert len(found) == 1, (split, arm, severity, squeeze_mm, regulation)
+             and (regulation is None or c.get("regulation") == regulation)
+             and (condition is None or c["condition"] == condition)]
+    assert len(found) == 1, (split, arm, severity, squeeze_mm, regulation, condition)
     return found[0]
 
 
@@ -101,12 +102,12 @@ def test_the_egg_stress_conditions_do_not_need_touch():
     band's)."""
     rep = _file("egg-stress")
     for cond, level in (("fast_carry", 1.0), ("size_error", 5.0), ("motor_mismatch", 20.0)):
-        cells = [c for c in rep["cells"] if c["condition"] == cond and c["severity"] == level]
-        cal = {c["squeeze_mm"]: c for c in cells if c["split"] == "calibration"}
-        assert cal[8.0]["successes"] <= 10 and cal[16.0]["successes"] >= 95, cond
-        report = [c for c in cells if c["split"] == "report"]
-        assert len(report) == 3 and all(c["successes"] >= 95 for c in report), cond
-        band, slip = ([c for c in report if c.get("regulation") == r][0] for r in ("band", "slip"))
+        assert _cell(rep, "calibration", "fixed", level, squeeze_mm=8.0, condition=cond)["successes"] <= 10, cond
+        assert _cell(rep, "calibration", "fixed", level, squeeze_mm=16.0, condition=cond)["successes"] >= 95, cond
+        band, slip = (_cell(rep, "report", "touch", level, regulation=r, condition=cond) for r in ("band", "slip"))
+        fixed = _cell(rep, "report", "fixed", level, condition=cond)
+        assert sum(c["condition"] == cond and c["split"] == "report" for c in rep["cells"]) == 3, cond
+        assert all(c["successes"] >= 95 for c in (band, slip, fixed)), cond
         assert slip["force_efficiency"] < 0.8 * band["force_efficiency"], cond
 
 
@@ -153,8 +154,8 @@ def test_the_first_two_seeds_reproduce_the_file(name, tmp_path_factory):
     compared = 0
     for summary, _key, recs in result.cell_groups():
         stored = [c for c in rep["cells"] if c["split"] == summary["split"] and c["arm"] == summary["arm"]
-                  and c["condition"] == summary["condition"] and c["severity"] == summary["severity"] and c.get("regulation") == summary.get("regulation")
-                  and c.get("squeeze_mm") == summary.get("squeeze_mm")]
+                  and c["condition"] == summary["condition"] and c["severity"] == summary["severity"]
+                  and c.get("regulation") == summary.get("regulation") and c.get("squeeze_mm") == summary.get("squeeze_mm")]
         if not stored:
             assert summary["split"] == "report" and summary["arm"] == "fixed"
             continue
