@@ -34,7 +34,8 @@ def _raw(task="egg"):
     ("object", "position", [0.5], "'position' must be a list of 2 numbers"),
     ("object", "mass", "heavy", "'mass' must be a number"),
     ("grasp", "open_clearance", 0.1, "'open_clearance' must be <= 0.06"),
-    ("grasp", "open_clearance", -0.01, "'open_clearance' must be >= 0"),
+    ("grasp", "open_clearance", -0.01, "'open_clearance' must be > 0"),
+    ("grasp", "open_clearance", 0.0, "'open_clearance' must be > 0"),   # 0 is no sentinel: absent keeps the default
 ])
 def test_bad_values(section, key, value, message):
     raw = _raw()

@@ -34,6 +34,10 @@ from ks_cli.sim.env import EpisodeFailure
 from ks_cli.tasks.perceived_scene import PerceivedScene, robot_point_mask
 from ks_cli.tasks.task_config import TaskConfig
 
+#: m: the pre-grasp opening by grasp style, the fingertips this far outside the perceived surface
+#: before the close (a task config's ``[grasp] open_clearance`` replaces it)
+OPEN_CLEARANCE = {"top": 0.025, "side": 0.03}
+
 #: (tau, e) via-points of the hand, given the grasp mapping (a task's manipulation end-points).
 ViaPoints = Callable[[GraspMapping], list[tuple[float, np.ndarray]]]
 
@@ -111,8 +115,8 @@ def plan_hand(per: PerceivedScene, cfg: TaskConfig, hand: HandConfig, ref: Syner
     dtheta = np.abs(ref.E @ mp.squeeze_direction) / max(mp.aperture_rate, 1e-9)   # rad per m, per joint
     s_max = float(0.9 * np.min(hand_torque_limit(hand) / kp / np.maximum(dtheta, 1e-9)))
     # the pre-grasp opening: the fingertips this far outside the perceived surface ([grasp]
-    # open_clearance; 0: 25 mm for a top grasp, 30 mm for a side grasp)
-    clearance = cfg.grasp.open_clearance or (0.025 if style == "top" else 0.03)
+    # open_clearance, else the grasp style's default)
+    clearance = cfg.grasp.open_clearance if cfg.grasp.open_clearance is not None else OPEN_CLEARANCE[style]
     e_open = mp.squeeze(-clearance)
     # the closure runs along the grasp's closing direction de: via-points on the line from the
     # pre-grasp opening to e_g (min-jerk spaced), so that the fingers reach the surface together

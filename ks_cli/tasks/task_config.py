@@ -68,8 +68,9 @@ class GraspConfig:
                               # (every arm: the close is shared); 0: the plan's min-jerk close, uncapped
     contact_force: float = 0.0  # N: touch stops the close where a grasping pad senses more than this (a guarded
                                 # close, both regulators); 0: the band closes to e_g, the slip regulator stops at [slip] floor
-    open_clearance: float = 0.0  # m: the pre-grasp opening, fingertips outside the perceived surface (every arm);
-                                 # 0: the grasp style's default (25 mm top, 30 mm side)
+    open_clearance: float | None = None  # m: the pre-grasp opening, fingertips outside the perceived surface (every
+                                         # arm); None (the key absent): the grasp style's default
+                                         # (`ks_cli.tasks.planning.OPEN_CLEARANCE`: 25 mm top, 30 mm side)
 
 
 @dataclass(frozen=True)
@@ -241,7 +242,8 @@ def parse_task_config(raw: dict[str, Any], source: str = "<config>") -> TaskConf
                         regulation=s.string("regulation", ("band", "slip"), optional=True, default="band"),
                         close_speed=s.num("close_speed", lo=0.0, optional=True, default=0.0),
                         contact_force=s.num("contact_force", lo=0.0, optional=True, default=0.0),
-                        open_clearance=s.num("open_clearance", lo=0.0, hi=0.06, optional=True, default=0.0))
+                        open_clearance=s.num("open_clearance", lo=0.0, lo_open=True, hi=0.06)
+                        if "open_clearance" in s.table else None)
     s.done()
     s = _Section(raw, "slip", path, optional=True)
     d = SlipSection()
