@@ -79,7 +79,7 @@ def ketchup_body_xml(spec: Any, name: str = "ketchup", pos: Any = (0.0, 0.0, 0.0
     if r_core <= 0.003:
         raise KsError("bottle params: wall thickness + travel exceed the bottle's radius")
     mu = float(spec.friction)
-    fr = f'friction="{mu:.4g} 0.005 0.0001" condim="4"'
+    fr = f'friction="{mu:.4g} {spec.torsional_friction:g} 0.0001" condim="4"'
     rgba = _v(spec.rgba)
     wall_total = p.n_walls * p.wall_mass
     if wall_total >= spec.mass:

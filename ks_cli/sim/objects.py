@@ -89,12 +89,13 @@ def _qmul(a, b):
 
 
 def object_body_xml(name: str, spec: ObjectSpec, pos, quat_wxyz, *, free: bool = True, group: int = 0,
-                    indent: str = "    ") -> str:
+                    indent: str = "    ", rolling_friction: float | None = None) -> str:
     """The MJCF ``<body>`` of an object.
 
     The body is named ``name``; its geoms ``name_g0``, ``name_g1``, ...; a free joint
     ``name_free`` when ``free``. The object's mass is split over its geoms by volume; each geom
-    gets the spec's sliding friction (with small torsional and rolling friction, ``condim=4``).
+    gets the spec's sliding and torsional friction and a small rolling friction (``condim=4``), or
+    ``rolling_friction`` (m) with ``condim=6`` (MuJoCo's rolling friction needs it).
 
     Parameters
     ----------
@@ -109,11 +110,12 @@ def object_body_xml(name: str, spec: ObjectSpec, pos, quat_wxyz, *, free: bool =
     if free:
         lines.append(f'{indent}  <freejoint name="{name}_free"/>')
     rgba = _vec(spec.rgba)
+    roll, condim = (0.0001, 4) if rolling_friction is None else (float(rolling_friction), 6)
     for i, (gtype, attrs, vol) in enumerate(geoms):
         mass = spec.mass * vol / total
         extra = " ".join(f'{k}="{v}"' for k, v in attrs.items())
         lines.append(
             f'{indent}  <geom name="{name}_g{i}" type="{gtype}" {extra} mass="{mass:.6g}" rgba="{rgba}" '
-            f'friction="{spec.friction:.4g} 0.005 0.0001" condim="4" group="{group}"/>')
+            f'friction="{spec.friction:.4g} {spec.torsional_friction:g} {roll:g}" condim="{condim}" group="{group}"/>')
     lines.append(f"{indent}</body>")
     return "\n".join(lines)

@@ -46,6 +46,7 @@ from ks_cli.errors import KsError
 from ks_cli.tasks.rollout import EpisodeOptions
 from ks_cli.tasks.task_config import TaskConfig
 from ks_cli.tasks.variation import WorldChange
+from ks_cli.world.catalogue import CATALOGUE
 
 #: ``apply(cfg, hand, options, level) -> (cfg, hand, options)``: one trial's task config, hand description and
 #: episode options under a condition at one severity level (None for a condition without a parameter).
@@ -145,11 +146,18 @@ def _slippery(cfg: TaskConfig, hand: HandConfig, options: EpisodeOptions,
               level: float | None) -> tuple[TaskConfig, HandConfig, EpisodeOptions]:
     """The object's true friction mu ~ level x U(0.9, 1.1), and the pads' contact with it the same:
     MuJoCo's contact takes the larger of the two geoms' friction, so the pads' sliding friction is
-    lowered to mu too (a wet or oily object wets the pads; they touch nothing else that matters)."""
+    lowered to mu too (a wet or oily object wets the pads; they touch nothing else that matters).
+
+    The torsional friction scales with it: a contact patch's largest frictional moment is
+    proportional to mu (``M = c mu a F_n``, the soft-finger limit surface of Howe & Cutkosky 1996 and
+    Xydas & Kao 1999), so the object's and the pads' torsional coefficient is the class's nominal one
+    (MuJoCo's 5 mm) x mu over the config's dry friction. Without it the wet contact kept the dry
+    5 mm of torsion, which alone held part of a wet egg's weight (docs/tasks.md, "Slippery")."""
     mu = float(level) * float(_rng(options, 1).uniform(1.0 - SPREAD, 1.0 + SPREAD))  # type: ignore[arg-type]
+    torsion = CATALOGUE[cfg.object.kind].torsional_friction * mu / float(cfg.object.friction)
     f = hand.pads.friction
-    hand = dataclasses.replace(hand, pads=dataclasses.replace(hand.pads, friction=(min(f[0], mu), f[1], f[2])))
-    return cfg, hand, _world(options, friction=mu)
+    hand = dataclasses.replace(hand, pads=dataclasses.replace(hand.pads, friction=(min(f[0], mu), min(f[1], torsion), f[2])))
+    return cfg, hand, _world(options, friction=mu, torsional_friction=torsion)
 
 
 def _soft(cfg: TaskConfig, hand: HandConfig, options: EpisodeOptions,

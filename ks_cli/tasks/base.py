@@ -106,6 +106,8 @@ class Task(ABC):
             mass += w.added_mass
             mu = mu if w.friction is None else w.friction
             limit = limit if w.force_limit is None or not self.fragile else w.force_limit
+            if w.torsional_friction is not None:
+                base = replace(base, torsional_friction=w.torsional_friction)
         spec = replace(base, mass=mass, friction=mu, force_limit=limit)
         return scaled_spec(spec, v.size_scale)
 
@@ -115,9 +117,7 @@ class Task(ABC):
 
         if spec.shape not in ("ellipsoid", "sphere"):
             return None
-        xml = object_body_xml(cfg.object.kind, spec, pos, yaw_quat_wxyz(yaw), free=True)
-        # rolling friction needs condim 6 (MuJoCo takes the larger condim of a contact's two geoms)
-        return xml.replace(' 0.005 0.0001"', f' 0.005 {ROLLING_FRICTION:g}"').replace('condim="4"', 'condim="6"')
+        return object_body_xml(cfg.object.kind, spec, pos, yaw_quat_wxyz(yaw), free=True, rolling_friction=ROLLING_FRICTION)
 
     def mechanism(self, cfg: TaskConfig, spec: ObjectSpec, pos: np.ndarray, yaw: float) -> tuple[Any, str | None]:
         """(mechanism, object body XML): none for a plain object."""

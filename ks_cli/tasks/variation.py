@@ -43,6 +43,7 @@ class WorldChange:
     (None: as the config's randomisation draws it). Units: N, kg, g, s, m."""
 
     friction: float | None = None      # true Coulomb mu of the object (its contact with the pads too)
+    torsional_friction: float | None = None   # m: the object's (and the pads') torsional friction coefficient
     force_limit: float | None = None   # N: the true break limit (a fragile object)
     added_mass: float = 0.0            # kg on top of the randomised mass (a bottle's content)
     content_g: float | None = None     # g of content in a bottle: it pours out, and the mass follows it

@@ -64,6 +64,8 @@ class ObjectSpec:
     force_limit_range : ``(low, high)`` N, the spread of the break limit over real objects of the
         class (from the literature), for randomising a world's object (`sample_force_limit`);
         ``None`` if it cannot be damaged.
+    torsional_friction : m, MuJoCo's torsional friction coefficient of the object's contacts (the
+        largest moment about a contact normal per newton of normal force; MuJoCo's default).
     """
 
     name: str
@@ -76,6 +78,7 @@ class ObjectSpec:
     force_limit: float | None = None
     soft: bool = False
     force_limit_range: tuple[float, float] | None = None
+    torsional_friction: float = 0.005
 
     @property
     def half_extents(self) -> np.ndarray:
