@@ -57,7 +57,8 @@ def test_the_discriminating_sets_are_hard_for_every_fixed_squeeze():
 
 
 def test_the_findings_the_docs_report():
-    """Touch wins on the slippery egg and on soft produce at both levels (disjoint intervals). On soft
+    """Touch wins on the slippery egg (the band 24/100 against no fixed squeeze holding any) and on soft
+    produce at both levels (disjoint intervals). On soft
     produce both touch arms reach the issue's target at both levels: >= 95 % of N >= 200 berries, a
     Wilson lower bound >= 0.9 and no berry crushed (with the 25 mm pre-grasp opening the thumb crushed
     3-13 of 200 in the descent); the fixed grip breaks nearly every 0.6 N berry. A lost effect changes
@@ -65,7 +66,8 @@ def test_the_findings_the_docs_report():
     slip = _file("slippery")
     band = _cell(slip, "report", "touch", 0.2, regulation="band")
     fixed = _cell(slip, "report", "fixed", 0.2)
-    assert band["wilson"][0] > fixed["wilson"][1] and band["successes"] >= 25
+    assert band["wilson"][0] > fixed["wilson"][1] and band["successes"] >= 18
+    assert max(c["successes"] for c in slip["cells"] if c["split"] == "calibration") <= 3   # no squeeze holds a wet egg
     soft = _file("soft-produce")
     for level in (0.6, 1.0):
         fixed = _cell(soft, "report", "fixed", level)

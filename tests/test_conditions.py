@@ -69,6 +69,32 @@ def test_slippery_sets_the_true_friction_of_object_and_pads_within_the_level_and
     assert (slippery.mass, slippery.size, slippery.force_limit) == (nominal.mass, nominal.size, nominal.force_limit)
 
 
+def test_slippery_scales_the_torsional_friction_of_the_contacts_with_mu():
+    """A wet contact's frictional moment shrinks with mu (docs/simulation.md, "slippery"): the compiled
+    world's egg-pad contacts carry 5 mm x mu / 0.64 of torsional friction, and the nominal world MuJoCo's 5 mm."""
+    import mujoco
+
+    from ks_cli.tasks.rollout import build_env
+
+    def pad_torsion(condition, level):
+        cfg, hand, opts = _episode("egg", condition, level, 3)
+        v, env_seed = episode_variation(cfg, opts)
+        env = build_env(cfg, hand, opts, v, env_seed)
+        m = env.model
+        pads = set(np.arange(m.ngeom)[env.h.rows.pad_geoms].tolist())
+        pairs = [k for k in range(m.npair) if {int(m.pair_geom1[k]), int(m.pair_geom2[k])} & pads
+                 and env.obj_geom in (int(m.pair_geom1[k]), int(m.pair_geom2[k]))]
+        assert len(pairs) == len(pads)   # every pad meets the egg through an explicit pair
+        assert mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "egg_g0") == env.obj_geom
+        return {float(m.pair_friction[k, 2]) for k in pairs}, float(m.geom_friction[env.obj_geom, 1]), opts
+
+    (nominal,), obj_nominal, _ = pad_torsion("nominal", None)
+    assert nominal == pytest.approx(0.005) and obj_nominal == pytest.approx(0.005)
+    (wet,), obj_wet, opts = pad_torsion("slippery", 0.2)
+    assert wet == pytest.approx(0.005 * opts.world.friction / 0.64, rel=1e-6) and obj_wet == pytest.approx(wet)
+    assert wet < 0.4 * nominal
+
+
 def test_soft_sets_the_true_break_limit_and_leaves_the_prior_to_the_arm():
     for seed in range(4):
         cfg, _, opts = _episode("grape", "soft", 0.8, seed)
