@@ -151,8 +151,8 @@ def _slippery(cfg: TaskConfig, hand: HandConfig, options: EpisodeOptions,
     The torsional friction scales with it: a contact patch's largest frictional moment is
     proportional to mu (``M = c mu a F_n``, the soft-finger limit surface of Howe & Cutkosky 1996 and
     Xydas & Kao 1999), so the object's and the pads' torsional coefficient is the class's nominal one
-    (MuJoCo's 5 mm) x mu over the config's dry friction. Without it the wet contact kept the dry
-    5 mm of torsion, which alone held part of a wet egg's weight (docs/tasks.md, "Slippery")."""
+    (MuJoCo's 5 mm) x mu over the config's dry friction. The dry 5 mm on a wet contact would carry
+    much of a wet egg's weight by torsion alone (docs/simulation.md, "slippery")."""
     mu = float(level) * float(_rng(options, 1).uniform(1.0 - SPREAD, 1.0 + SPREAD))  # type: ignore[arg-type]
     torsion = CATALOGUE[cfg.object.kind].torsional_friction * mu / float(cfg.object.friction)
     f = hand.pads.friction
