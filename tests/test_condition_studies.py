@@ -153,16 +153,19 @@ def test_the_first_two_seeds_reproduce_the_file(name, tmp_path_factory):
     train_dir = tmp_path_factory.getbasetemp() / "report_train"   # shared with the trial report's test
     result = run_study(load_study(name).with_trials(seeds), hand=load_hand(), pool=UnitPool(workers=2),
                        train_dir=train_dir)
+    def cell_id(c: dict) -> tuple:
+        return c["split"], c["arm"], c["condition"], c["severity"], c.get("regulation"), c.get("squeeze_mm")
+
+    stored = {cell_id(c): c for c in rep["cells"]}
+    assert len(stored) == len(rep["cells"])   # the identity names one cell
     compared = 0
     for summary, _key, recs in result.cell_groups():
-        stored = [c for c in rep["cells"] if c["split"] == summary["split"] and c["arm"] == summary["arm"]
-                  and c["condition"] == summary["condition"] and c["severity"] == summary["severity"]
-                  and c.get("regulation") == summary.get("regulation") and c.get("squeeze_mm") == summary.get("squeeze_mm")]
-        if not stored:
+        expect = stored.get(cell_id(summary))
+        if expect is None:
             assert summary["split"] == "report" and summary["arm"] == "fixed"
             continue
         breakable = get_task(summary["task"]).fragile   # the ketchup bottle: no per-trial peak-force match
-        for g, e in zip([trial_record(r) for r in recs], stored[0]["trials"][:seeds], strict=True):
+        for g, e in zip([trial_record(r) for r in recs], expect["trials"][:seeds], strict=True):
             assert record_disagreements(g, e, breakable=breakable) == [], (name, summary["split"], summary["arm"], g["seed"])
             compared += 1
     fixed_report = sum(c["split"] == "report" and c["arm"] == "fixed" for c in rep["cells"])
