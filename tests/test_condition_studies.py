@@ -14,9 +14,9 @@ from ks_cli.studies.regression import load_regression, record_disagreements, tri
 from ks_cli.tasks.registry import get_task
 
 REPO = Path(__file__).resolve().parents[1]
-STUDIES = ("soft-produce", "slippery", "payload", "push", "egg-stress")
+STUDIES = ("soft-produce", "wet-soft-produce", "slippery", "payload", "push", "egg-stress")
 #: the sets shown to discriminate: every fixed squeeze fails on >= 20 % of the calibration trials
-DISCRIMINATING = ("soft-produce", "slippery", "payload")
+DISCRIMINATING = ("soft-produce", "wet-soft-produce", "slippery", "payload")
 
 
 def _file(name: str) -> dict:
@@ -80,6 +80,29 @@ def test_the_findings_the_docs_report():
     assert fixed["failures"]["broken"] >= 0.95 * fixed["n"]
 
 
+def test_wet_soft_produce_is_narrow_on_both_sides_and_touch_wins():
+    """Wet soft produce (1.0 N berries at mu 0.2 and 0.3): every fixed squeeze fails on >= 70 % of the
+    calibration berries, the light ones mostly by drops and the firm ones by crushes at mu 0.3; both touch
+    arms beat the best fixed grip at both levels (disjoint intervals) and crush none; at mu 0.3 the
+    slip-aware arm holds >= 92 % of 200 (short of the issue's 95 %), at mu 0.2 neither arm holds 60 %."""
+    rep = _file("wet-soft-produce")
+    for mu in (0.2, 0.3):
+        cal = sorted((c for c in rep["cells"] if c["split"] == "calibration" and c["severity"] == mu),
+                     key=lambda c: c["squeeze_mm"])
+        assert len(cal) == 5 and all(c["successes"] <= 0.3 * c["n"] for c in cal), mu
+        fixed = _cell(rep, "report", "fixed", mu)
+        for reg in ("band", "slip"):
+            touch = _cell(rep, "report", "touch", mu, regulation=reg)
+            assert touch["wilson"][0] > fixed["wilson"][1], (mu, reg)
+            assert "broken" not in touch["failures"], (mu, reg, touch["failures"])
+    cal = sorted((c for c in rep["cells"] if c["split"] == "calibration" and c["severity"] == 0.3),
+                 key=lambda c: c["squeeze_mm"])
+    assert cal[0]["failures"]["dropped"] >= 25 and cal[-1]["failures"]["broken"] >= 80
+    slip3 = _cell(rep, "report", "touch", 0.3, regulation="slip")
+    assert slip3["n"] == 200 and 0.92 * 200 <= slip3["successes"] < 0.95 * 200
+    assert max(_cell(rep, "report", "touch", 0.2, regulation=r)["successes"] for r in ("band", "slip")) < 120
+
+
 def test_a_push_on_the_egg_needs_a_firm_grip_not_touch():
     """Push (5 N on the carried egg): the fixed grip's hardness rises with the squeeze to >= 95 % (the
     set does not discriminate: the egg's window admits a grip that resists the push); the paper's band
@@ -141,15 +164,15 @@ def test_the_docs_print_the_files_counts():
 @pytest.mark.parametrize("name", STUDIES)
 def test_the_first_two_seeds_reproduce_the_file(name, tmp_path_factory):
     """The study runner reruns the first two calibration and report seeds of every cell (the first one of
-    the payload and of egg-stress, for the suite's time: ketchup trials are its longest, and egg-stress
-    has 21 cells and four motor-set calibrations; the fixed report cell only when its squeeze,
+    the payload, of egg-stress and of wet-soft-produce, for the suite's time: ketchup trials are its
+    longest, egg-stress has 21 cells and four motor-set calibrations, wet-soft-produce 16 cells; the fixed report cell only when its squeeze,
     chosen on those seeds, is the stored one)."""
     from ks_cli.parallel import UnitPool
     from ks_cli.studies.runner import run_study
     from ks_cli.studies.spec import load_study
 
     rep = _file(name)
-    seeds = 1 if name in ("payload", "egg-stress") else 2
+    seeds = 1 if name in ("payload", "egg-stress", "wet-soft-produce") else 2
     train_dir = tmp_path_factory.getbasetemp() / "report_train"   # shared with the trial report's test
     result = run_study(load_study(name).with_trials(seeds), hand=load_hand(), pool=UnitPool(workers=2),
                        train_dir=train_dir)
