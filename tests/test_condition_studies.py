@@ -165,8 +165,8 @@ def test_the_docs_print_the_files_counts():
 def test_the_first_two_seeds_reproduce_the_file(name, tmp_path_factory):
     """The study runner reruns the first two calibration and report seeds of every cell (the first one of
     the payload, of egg-stress and of wet-soft-produce, for the suite's time: ketchup trials are its
-    longest, egg-stress has 21 cells and four motor-set calibrations, wet-soft-produce 16 cells; the fixed report cell only when its squeeze,
-    chosen on those seeds, is the stored one)."""
+    longest, egg-stress has 21 cells and four motor-set calibrations, wet-soft-produce 16 cells; the
+    fixed report cell only when its squeeze, chosen on those seeds, is the stored one)."""
     from ks_cli.parallel import UnitPool
     from ks_cli.studies.runner import run_study
     from ks_cli.studies.spec import load_study
