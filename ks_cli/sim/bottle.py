@@ -27,6 +27,7 @@ import numpy as np
 
 from ks_cli.errors import KsError
 from ks_cli.sim.mechanics import body_id, subtree_geoms
+from ks_cli.sim.objects import contact_attrs
 
 
 @dataclass(frozen=True)
@@ -78,8 +79,7 @@ def ketchup_body_xml(spec: Any, name: str = "ketchup", pos: Any = (0.0, 0.0, 0.0
     r_core = r - p.wall_thickness - p.travel - 0.001
     if r_core <= 0.003:
         raise KsError("bottle params: wall thickness + travel exceed the bottle's radius")
-    mu = float(spec.friction)
-    fr = f'friction="{mu:.4g} {spec.torsional_friction:g} 0.0001" condim="4"'
+    fr = contact_attrs(spec)
     rgba = _v(spec.rgba)
     wall_total = p.n_walls * p.wall_mass
     if wall_total >= spec.mass:

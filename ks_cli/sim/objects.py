@@ -88,14 +88,21 @@ def _qmul(a, b):
             w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2)
 
 
+def contact_attrs(spec: ObjectSpec, rolling_friction: float | None = None) -> str:
+    """The MJCF ``friction`` and ``condim`` attributes of an object's geoms: the spec's sliding and
+    torsional friction and a small rolling friction (``condim=4``), or ``rolling_friction`` (m) with
+    ``condim=6`` (MuJoCo's rolling friction needs it)."""
+    roll, condim = (0.0001, 4) if rolling_friction is None else (float(rolling_friction), 6)
+    return f'friction="{float(spec.friction):.4g} {spec.torsional_friction:g} {roll:g}" condim="{condim}"'
+
+
 def object_body_xml(name: str, spec: ObjectSpec, pos, quat_wxyz, *, free: bool = True, group: int = 0,
                     indent: str = "    ", rolling_friction: float | None = None) -> str:
     """The MJCF ``<body>`` of an object.
 
     The body is named ``name``; its geoms ``name_g0``, ``name_g1``, ...; a free joint
     ``name_free`` when ``free``. The object's mass is split over its geoms by volume; each geom
-    gets the spec's sliding and torsional friction and a small rolling friction (``condim=4``), or
-    ``rolling_friction`` (m) with ``condim=6`` (MuJoCo's rolling friction needs it).
+    gets `contact_attrs` (the spec's friction; ``rolling_friction`` (m) sets condim 6).
 
     Parameters
     ----------
@@ -110,12 +117,12 @@ def object_body_xml(name: str, spec: ObjectSpec, pos, quat_wxyz, *, free: bool =
     if free:
         lines.append(f'{indent}  <freejoint name="{name}_free"/>')
     rgba = _vec(spec.rgba)
-    roll, condim = (0.0001, 4) if rolling_friction is None else (float(rolling_friction), 6)
+    contact = contact_attrs(spec, rolling_friction)
     for i, (gtype, attrs, vol) in enumerate(geoms):
         mass = spec.mass * vol / total
         extra = " ".join(f'{k}="{v}"' for k, v in attrs.items())
         lines.append(
             f'{indent}  <geom name="{name}_g{i}" type="{gtype}" {extra} mass="{mass:.6g}" rgba="{rgba}" '
-            f'friction="{spec.friction:.4g} {spec.torsional_friction:g} {roll:g}" condim="{condim}" group="{group}"/>')
+            f'{contact} group="{group}"/>')
     lines.append(f"{indent}</body>")
     return "\n".join(lines)
