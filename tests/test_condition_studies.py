@@ -83,8 +83,10 @@ def test_the_findings_the_docs_report():
 def test_wet_soft_produce_is_narrow_on_both_sides_and_touch_wins():
     """Wet soft produce (1.0 N berries at mu 0.2 and 0.3): every fixed squeeze fails on >= 70 % of the
     calibration berries, the light ones mostly by drops and the firm ones by crushes at mu 0.3; both touch
-    arms beat the best fixed grip at both levels (disjoint intervals) and crush none; at mu 0.3 the
-    slip-aware arm holds >= 92 % of 200 (short of the issue's 95 %), at mu 0.2 neither arm holds 60 %."""
+    arms beat the best fixed grip at both levels (disjoint intervals) and crush none; the slip-aware arm
+    (its 0.10 N floor) holds more berries than the band at both levels, clearly so at mu 0.2 (disjoint
+    intervals); at mu 0.3 it meets the issue's target (>= 95 % of 200, Wilson lower bound >= 0.9), at
+    mu 0.2 neither arm holds 75 %."""
     rep = _file("wet-soft-produce")
     for mu in (0.2, 0.3):
         cal = sorted((c for c in rep["cells"] if c["split"] == "calibration" and c["severity"] == mu),
@@ -98,9 +100,14 @@ def test_wet_soft_produce_is_narrow_on_both_sides_and_touch_wins():
     cal = sorted((c for c in rep["cells"] if c["split"] == "calibration" and c["severity"] == 0.3),
                  key=lambda c: c["squeeze_mm"])
     assert cal[0]["failures"]["dropped"] >= 25 and cal[-1]["failures"]["broken"] >= 80
+    for mu in (0.2, 0.3):
+        band, slip = (_cell(rep, "report", "touch", mu, regulation=r) for r in ("band", "slip"))
+        assert slip["successes"] > band["successes"], mu
+    assert _cell(rep, "report", "touch", 0.2, regulation="slip")["wilson"][0] > \
+        _cell(rep, "report", "touch", 0.2, regulation="band")["wilson"][1]
     slip3 = _cell(rep, "report", "touch", 0.3, regulation="slip")
-    assert slip3["n"] == 200 and 0.92 * 200 <= slip3["successes"] < 0.95 * 200
-    assert max(_cell(rep, "report", "touch", 0.2, regulation=r)["successes"] for r in ("band", "slip")) < 120
+    assert slip3["n"] == 200 and slip3["successes"] >= 0.95 * 200 and slip3["wilson"][0] >= 0.9
+    assert max(_cell(rep, "report", "touch", 0.2, regulation=r)["successes"] for r in ("band", "slip")) < 150
 
 
 def test_a_push_on_the_egg_needs_a_firm_grip_not_touch():
