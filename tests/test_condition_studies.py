@@ -88,26 +88,22 @@ def test_wet_soft_produce_is_narrow_on_both_sides_and_touch_wins():
     intervals); at mu 0.3 it meets the issue's target (>= 95 % of 200, Wilson lower bound >= 0.9), at
     mu 0.2 neither arm holds 75 %."""
     rep = _file("wet-soft-produce")
+    cal, touch = {}, {}
     for mu in (0.2, 0.3):
-        cal = sorted((c for c in rep["cells"] if c["split"] == "calibration" and c["severity"] == mu),
-                     key=lambda c: c["squeeze_mm"])
-        assert len(cal) == 5 and all(c["successes"] <= 0.3 * c["n"] for c in cal), mu
+        cal[mu] = sorted((c for c in rep["cells"] if c["split"] == "calibration" and c["severity"] == mu),
+                         key=lambda c: c["squeeze_mm"])
+        assert len(cal[mu]) == 5 and all(c["successes"] <= 0.3 * c["n"] for c in cal[mu]), mu
         fixed = _cell(rep, "report", "fixed", mu)
         for reg in ("band", "slip"):
-            touch = _cell(rep, "report", "touch", mu, regulation=reg)
-            assert touch["wilson"][0] > fixed["wilson"][1], (mu, reg)
-            assert "broken" not in touch["failures"], (mu, reg, touch["failures"])
-    cal = sorted((c for c in rep["cells"] if c["split"] == "calibration" and c["severity"] == 0.3),
-                 key=lambda c: c["squeeze_mm"])
-    assert cal[0]["failures"]["dropped"] >= 25 and cal[-1]["failures"]["broken"] >= 80
-    for mu in (0.2, 0.3):
-        band, slip = (_cell(rep, "report", "touch", mu, regulation=r) for r in ("band", "slip"))
-        assert slip["successes"] > band["successes"], mu
-    assert _cell(rep, "report", "touch", 0.2, regulation="slip")["wilson"][0] > \
-        _cell(rep, "report", "touch", 0.2, regulation="band")["wilson"][1]
-    slip3 = _cell(rep, "report", "touch", 0.3, regulation="slip")
+            touch[mu, reg] = _cell(rep, "report", "touch", mu, regulation=reg)
+            assert touch[mu, reg]["wilson"][0] > fixed["wilson"][1], (mu, reg)
+            assert "broken" not in touch[mu, reg]["failures"], (mu, reg, touch[mu, reg]["failures"])
+        assert touch[mu, "slip"]["successes"] > touch[mu, "band"]["successes"], mu
+    assert cal[0.3][0]["failures"]["dropped"] >= 25 and cal[0.3][-1]["failures"]["broken"] >= 80
+    assert touch[0.2, "slip"]["wilson"][0] > touch[0.2, "band"]["wilson"][1]
+    slip3 = touch[0.3, "slip"]
     assert slip3["n"] == 200 and slip3["successes"] >= 0.95 * 200 and slip3["wilson"][0] >= 0.9
-    assert max(_cell(rep, "report", "touch", 0.2, regulation=r)["successes"] for r in ("band", "slip")) < 150
+    assert max(touch[0.2, r]["successes"] for r in ("band", "slip")) < 150
 
 
 def test_a_push_on_the_egg_needs_a_firm_grip_not_touch():
