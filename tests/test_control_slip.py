@@ -102,3 +102,31 @@ def test_the_learned_working_ratio_keeps_the_pinch_from_false_alarming():
     for _ in range(50):
         reg.update(_frames(1.0), DT, grip=W, load=0.05, readings=slipping)
     assert len(reg.detections_) == 1 and reg.detections_[0][1] == 1
+
+
+def test_the_low_passed_load_vector_takes_the_pads_noise_out_of_the_target():
+    """``load_tau`` > 0: the target follows the magnitude of the low-passed load vector. A berry's weight
+    (0.049 N, straight down) read through three pads' noise (0.025 N per axis each) has a raw magnitude
+    biased up by the noise (mean ~0.09 N, so a target ~0.18 N against the weight's 0.10 N at mu 0.5 and
+    margin 0.5); low-passed over 50 ms the vector's magnitude is the weight within a few mN, and the
+    target the weight's. A scalar load is used as given (the filter needs the vector)."""
+    weight = np.array([0.0, 0.0, -0.049])
+    rng = np.random.default_rng(1)
+    raw = SlipRegulator(SlipConfig(force_limit=25.0, floor=0.0), mu=0.5)
+    filt = SlipRegulator(SlipConfig(force_limit=25.0, floor=0.0, load_tau=0.05), mu=0.5)
+    t_raw, t_filt = [], []
+    for k in range(1000):
+        v = weight + rng.normal(0.0, 0.025 * math.sqrt(3.0), size=3)
+        raw.update(_frames(1.0), DT, grip=W, load=v)
+        filt.update(_frames(1.0), DT, grip=W, load=v)
+        if k >= 250:   # past five time constants
+            t_raw.append(raw.target_)
+            t_filt.append(filt.target_)
+    want = 0.049 * 0.5 / (0.5 * 0.5)
+    assert np.mean(t_raw) > 1.6 * want
+    assert np.mean(t_filt) == pytest.approx(want, rel=0.05)
+    # the raw magnitude of a vector is what a scalar load gives
+    a, b = SlipRegulator(SlipConfig(force_limit=25.0), mu=0.5), SlipRegulator(SlipConfig(force_limit=25.0), mu=0.5)
+    a.update(_frames(1.0), DT, grip=W, load=np.array([0.3, 0.4, 1.2]))
+    b.update(_frames(1.0), DT, grip=W, load=1.3)
+    assert a.target_ == pytest.approx(b.target_, rel=1e-12)

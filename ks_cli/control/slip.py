@@ -20,6 +20,10 @@ Every control step, per grasping contact ``i`` (readings in contact frames ``[F_
   caller predicts from the class's nominal mass and the commanded acceleration (``pinv(G) w``).
   (A target from each contact's own tangential force would chase the tangential part of the
   internal squeeze at contacts that are not antipodal: it grows with the grip itself.)
+  With ``load_tau`` > 0 the load is the magnitude of the sum low-passed over ``load_tau`` s (for the
+  target and the rate cue below): the pads' noise adds in the raw sum's magnitude (~0.07 N on three
+  pads at ~0.025 N per axis, more than a berry's weight, and tens of N/s in its rate) and averages
+  out in the filtered vector.
 * **Slip detection,** from sensed data only: a contact's tangential/normal ratio within
   ``detect_margin`` of the cone (``|F_t| / F_n > (1 - detect_margin) mu_est``, per finger, in the
   sensor's own frame: a pad's face contact has the pad's normal), or the
@@ -69,6 +73,7 @@ class SlipConfig:
     relax_time: float = 0.3      # s: time constant of the relaxation to the load-following target
     ratio_tau: float = 0.0       # s: > 0, the ratio cue on readings low-passed over this, armed at the settled
                                  # grasp against each pad's learned working ratio (`learn_contact`); 0: raw, the prior's cone
+    load_tau: float = 0.0        # s: > 0, the load-following target from the load vector low-passed over this; 0: raw
 
 
 @dataclass
@@ -94,6 +99,7 @@ class SlipRegulator:
         self._boost_t = -np.inf       # when it was set
         self._rf: np.ndarray | None = None   # the low-passed readings (ratio_tau > 0)
         self._thr: np.ndarray | None = None  # per-pad ratio thresholds once learned (ratio_tau > 0)
+        self._load_v: np.ndarray | None = None   # the low-passed load vector (load_tau > 0)
 
     def learn_contact(self) -> None:
         """The grasp has settled: each pad's present (low-passed) ratio is its working ratio ``r0_i``,
@@ -108,6 +114,21 @@ class SlipRegulator:
         self._thr = np.maximum((1.0 - c.detect_margin) * self.mu, r0 + c.detect_margin * self.mu)
         self._slip = np.zeros(len(r0), dtype=np.bool_)
 
+    def _load_magnitude(self, load: float | np.ndarray, dt: float) -> float:
+        """The magnitude (N) of the sensed load, the one the slip cue's rate and the load-following target
+        use: with ``load_tau`` > 0 of the load vector low-passed over ``load_tau`` s. The pads' noise adds
+        in the raw sum's magnitude (three pads at ~0.025 N per axis: ~0.07 N, more than a berry's weight,
+        and tens of N/s in its rate); it averages out in the filtered vector."""
+        v = np.asarray(load, dtype=float)
+        tau = self.config.load_tau
+        if tau > 0.0 and v.ndim == 1:
+            if self._load_v is None or self._load_v.shape != v.shape:
+                self._load_v = v.copy()
+            else:
+                self._load_v = self._load_v + dt / (tau + dt) * (v - self._load_v)
+            v = self._load_v
+        return float(v) if v.ndim == 0 else _magnitude(v)
+
     def reset(self, s: float = 0.0) -> None:
         self.s = float(s)
         self.target_ = self.grip_ = 0.0
@@ -117,11 +138,14 @@ class SlipRegulator:
         self.s = float(s)
 
     def update(self, forces: np.ndarray, dt: float, f_wrench: float = 0.0,
-               grip: np.ndarray | None = None, load: float = 0.0, readings: np.ndarray | None = None) -> float:
+               grip: np.ndarray | None = None, load: float | np.ndarray = 0.0,
+               readings: np.ndarray | None = None) -> float:
         """One regulation step on the grasping contacts' forces (n, 3) ``[F_n, |F_t|, 0]`` (N), the
-        load they carry (N) and their raw readings ``[normal, t1, t2]`` (n, 3) in the sensors' frames
-        (module docstring; default: ``forces``); returns the new squeeze amplitude ``s``."""
+        load they carry (N: its world vector (3,), or its magnitude) and their raw readings ``[normal,
+        t1, t2]`` (n, 3) in the sensors' frames (module docstring; default: ``forces``); returns the
+        new squeeze amplitude ``s``."""
         c = self.config
+        load = self._load_magnitude(load, dt)
         f = np.ascontiguousarray(forces, dtype=float).reshape(-1, 3)
         n = len(f)
         if self._slip.shape[0] != n:
@@ -158,6 +182,15 @@ class SlipRegulator:
         self.s, self.target_ = _step(f, self.s, level, dt, max(f_wrench, need), boost, c.floor,
                                      c.safety * c.force_limit, c.gain, c.max_rate)
         return self.s
+
+
+@njit(cache=True)
+def _magnitude(v: np.ndarray) -> float:
+    """``|v|`` of a load vector (the sum of squares in order, then its square root)."""
+    acc = 0.0
+    for i in range(v.shape[0]):
+        acc += v[i] * v[i]
+    return acc ** 0.5
 
 
 @njit(cache=True)

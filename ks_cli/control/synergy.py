@@ -274,10 +274,13 @@ class SynergyController:
         return float(max(r.target_, r.config.floor)) if isinstance(r, SlipRegulator) else float(r.config.force_min)
 
     def update(self, contact: np.ndarray, *, tau: float | None = None, tactile: bool = True,
-               wrench_need: float = 0.0, load: float = 0.0, readings: np.ndarray | None = None) -> np.ndarray:
+               wrench_need: float = 0.0, load: float | np.ndarray = 0.0,
+               readings: np.ndarray | None = None) -> np.ndarray:
         """One control step of the hand; returns the joint targets theta (J,).
 
-        ``contact`` : (n, 3) sensed forces of the grasping fingertips in estimated contact frames.
+        ``contact`` : (n, 3) sensed forces of the grasping fingertips in estimated contact frames;
+        ``load``: the load they carry (`sensed_load`: its world vector, or its magnitude), for the
+        slip-aware regulator.
         """
         if tau is not None:
             self.tau = float(tau)
@@ -340,16 +343,18 @@ def sensed_contact_forces(tactile: np.ndarray, pad_rot: np.ndarray, pad_pos: np.
 
 
 @njit(cache=True)
-def sensed_load(tactile: np.ndarray, pad_rot: np.ndarray, idx: np.ndarray) -> float:
-    """The load (N) the pads ``idx`` carry: the magnitude of the sum of their readings ``[normal, t1,
-    t2]`` turned to the world (``R [t1, t2, normal]``); internal (squeezing) forces cancel in it."""
+def sensed_load(tactile: np.ndarray, pad_rot: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """The load (N, world (3,)) the pads ``idx`` carry: the sum of their readings ``[normal, t1, t2]``
+    turned to the world (``R [t1, t2, normal]``); internal (squeezing) forces cancel in it."""
     sx, sy, sz = 0.0, 0.0, 0.0
     for p in idx:
         fn, t1, t2 = tactile[p, 0], tactile[p, 1], tactile[p, 2]
         sx += pad_rot[p, 0, 0] * t1 + pad_rot[p, 0, 1] * t2 + pad_rot[p, 0, 2] * fn
         sy += pad_rot[p, 1, 0] * t1 + pad_rot[p, 1, 1] * t2 + pad_rot[p, 1, 2] * fn
         sz += pad_rot[p, 2, 0] * t1 + pad_rot[p, 2, 1] * t2 + pad_rot[p, 2, 2] * fn
-    return (sx * sx + sy * sy + sz * sz) ** 0.5
+    out = np.empty(3)
+    out[0], out[1], out[2] = sx, sy, sz
+    return out
 
 
 def wrench_need(pad_pos: np.ndarray, centre_est: np.ndarray, prior: ObjectPrior, accel: np.ndarray | None,

@@ -114,7 +114,8 @@ class ControlStep:
             reg: Any = SlipConfig(force_limit=self.prior.force_limit, floor=sl.floor, margin_target=g.margin_target,
                                   safety=g.safety, gain=g.gain, max_rate=sl.max_rate, detect_margin=sl.detect_margin,
                                   rate_threshold=sl.rate_threshold, rate_tau=sl.rate_tau, boost=sl.boost,
-                                  hold=sl.hold, relax_time=sl.relax_time, ratio_tau=sl.ratio_tau)
+                                  hold=sl.hold, relax_time=sl.relax_time, ratio_tau=sl.ratio_tau,
+                                  load_tau=sl.load_tau)
         else:
             reg = RegulatorConfig(force_min=g.force_min, force_max=g.force_max, force_limit=self.prior.force_limit,
                                   safety=g.safety, margin_target=g.margin_target, gain=g.gain, max_rate=0.05)
@@ -172,7 +173,7 @@ class ControlStep:
                                              self.cfg.grasp.margin_target)
             detections = getattr(ctrl.regulator, "detections_", ())
             n_det = len(detections)
-            load = sensed_load(obs.tactile, obs.pad_rot, self.grasp_idx) if follows_load else 0.0
+            load = sensed_load(obs.tactile, obs.pad_rot, self.grasp_idx) if follows_load else 0.0   # world (3,)
             theta = ctrl.update(self.contact, tau=tg.tau, tactile=self.opt.tactile,
                                 wrench_need=self._f_wrench if loading else 0.0, load=load,
                                 readings=obs.tactile[self.grasp_idx] if follows_load else None)

@@ -87,6 +87,7 @@ class SlipSection:
     relax_time: float = 0.3       # s
     max_rate: float = 0.05        # synergy units per s: the squeeze's speed limit
     ratio_tau: float = 0.0        # s: > 0, the ratio cue low-passed and armed at the settled grasp's working ratios
+    load_tau: float = 0.0         # s: > 0, the load-following target from the load vector low-passed over this
 
 
 @dataclass(frozen=True)
@@ -257,7 +258,8 @@ def parse_task_config(raw: dict[str, Any], source: str = "<config>") -> TaskConf
                        relax_time=s.num("relax_time", lo=0.0, lo_open=True, hi=10.0, optional=True,
                                         default=d.relax_time),
                        max_rate=s.num("max_rate", lo=0.0, lo_open=True, optional=True, default=d.max_rate),
-                       ratio_tau=s.num("ratio_tau", lo=0.0, hi=1.0, optional=True, default=d.ratio_tau))
+                       ratio_tau=s.num("ratio_tau", lo=0.0, hi=1.0, optional=True, default=d.ratio_tau),
+                       load_tau=s.num("load_tau", lo=0.0, hi=1.0, optional=True, default=d.load_tau))
     s.done()
     if "thumb" not in grasp.fingers or len(grasp.fingers) < 2:
         raise KsError("task config [grasp] 'fingers' must include the thumb and at least one finger", path)
