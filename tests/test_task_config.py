@@ -81,3 +81,14 @@ def test_a_tactile_section_is_refused_the_sensor_is_the_hands():
     assert str(exc.value) == ("egg.toml: task config has a [tactile] section: the fingertip sensors are part of the "
                               "hand (set them in the hand config's [tactile]; [randomize] noise_scale scales their "
                               "noise per task)")
+
+
+def test_the_slip_load_filter_is_optional_and_checked():
+    """``[slip] load_tau`` (s): absent is 0 (the raw load), a time constant is read, one above 1 s is refused."""
+    assert parse_task_config(_raw(), "egg.toml").slip.load_tau == 0.0
+    raw = _raw()
+    raw.setdefault("slip", {})["load_tau"] = 0.05
+    assert parse_task_config(raw, "egg.toml").slip.load_tau == 0.05
+    raw["slip"]["load_tau"] = 2.0
+    with pytest.raises(KsError, match=r"'load_tau' must be <= 1"):
+        parse_task_config(raw, "egg.toml")

@@ -73,7 +73,7 @@ class SlipConfig:
     relax_time: float = 0.3      # s: time constant of the relaxation to the load-following target
     ratio_tau: float = 0.0       # s: > 0, the ratio cue on readings low-passed over this, armed at the settled
                                  # grasp against each pad's learned working ratio (`learn_contact`); 0: raw, the prior's cone
-    load_tau: float = 0.0        # s: > 0, the load-following target from the load vector low-passed over this; 0: raw
+    load_tau: float = 0.0        # s: > 0, the target and the rate cue from the load vector low-passed over this; 0: raw
 
 
 @dataclass
@@ -118,7 +118,8 @@ class SlipRegulator:
         """The magnitude (N) of the sensed load, the one the slip cue's rate and the load-following target
         use: with ``load_tau`` > 0 of the load vector low-passed over ``load_tau`` s. The pads' noise adds
         in the raw sum's magnitude (three pads at ~0.025 N per axis: ~0.07 N, more than a berry's weight,
-        and tens of N/s in its rate); it averages out in the filtered vector."""
+        and tens of N/s in its rate); it averages out in the filtered vector. A load given as its magnitude
+        (a scalar) is used as it is."""
         v = np.asarray(load, dtype=float)
         tau = self.config.load_tau
         if tau > 0.0 and v.ndim == 1:

@@ -87,7 +87,7 @@ class SlipSection:
     relax_time: float = 0.3       # s
     max_rate: float = 0.05        # synergy units per s: the squeeze's speed limit
     ratio_tau: float = 0.0        # s: > 0, the ratio cue low-passed and armed at the settled grasp's working ratios
-    load_tau: float = 0.0         # s: > 0, the load-following target from the load vector low-passed over this
+    load_tau: float = 0.0         # s: > 0, the target and the rate cue from the load vector low-passed over this
 
 
 @dataclass(frozen=True)
