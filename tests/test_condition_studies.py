@@ -15,6 +15,8 @@ from ks_cli.tasks.registry import get_task
 
 REPO = Path(__file__).resolve().parents[1]
 STUDIES = ("soft-produce", "wet-soft-produce", "slippery", "payload", "push", "egg-stress")
+#: The OpenBLAS kernels under which the payload's records reproduce (`test_the_first_two_seeds_reproduce_the_file`).
+PAYLOAD_BLAS = "Haswell"
 #: the sets shown to discriminate: every fixed squeeze fails on >= 20 % of the calibration trials
 DISCRIMINATING = ("soft-produce", "wet-soft-produce", "slippery", "payload")
 
@@ -174,12 +176,22 @@ def test_the_first_two_seeds_reproduce_the_file(name, tmp_path_factory):
     Every record must match, but on the payload a third may differ: the bottle's pour is decided by
     the last bits of the BLAS kernels, which differ between CPUs (its records reproduce the file where
     it was made; on an AMD EPYC with OpenBLAS's Haswell kernels 9 of its 12 did; with the SkylakeX
-    kernels forced on the same machine 3 did, while the berries' 16 of wet-soft-produce all did. A
-    change of the loop changes nearly every record, so the test still catches one; a change of one arm
-    alone shows in the other five studies, compared exactly)."""
+    kernels forced on the same machine 3 did, while the berries' 16 of wet-soft-produce all did, and
+    the rest of the suite passed under both. A change of the loop changes nearly every record, so the
+    test still catches one; a change of one arm alone shows in the other five studies, compared
+    exactly). So the payload is compared where OpenBLAS runs the kernels under which its file reproduces
+    (`PAYLOAD_BLAS`) and skipped, saying so, elsewhere."""
     from ks_cli.parallel import UnitPool
     from ks_cli.studies.runner import run_study
     from ks_cli.studies.spec import load_study
+
+    if name == "payload":
+        from threadpoolctl import threadpool_info
+
+        kernels = sorted({str(i.get("architecture")) for i in threadpool_info() if i.get("internal_api") == "openblas"})
+        if kernels != [PAYLOAD_BLAS]:
+            pytest.skip(f"the payload's records reproduce with OpenBLAS's {PAYLOAD_BLAS} kernels, this machine runs "
+                        f"{', '.join(kernels) or 'no OpenBLAS'}: its pour comes out differently (docs/reproducibility.md)")
 
     rep = _file(name)
     seeds = 1 if name in ("egg-stress", "wet-soft-produce") else 2
