@@ -169,9 +169,9 @@ def test_the_docs_print_the_files_counts():
 @pytest.mark.parametrize("name", STUDIES)
 def test_the_first_two_seeds_reproduce_the_file(name, tmp_path_factory):
     """The study runner reruns the first two calibration and report seeds of every cell (the first one of
-    egg-stress and of wet-soft-produce, for the suite's time: egg-stress has 21 cells and four motor-set
-    calibrations, wet-soft-produce 16 cells; the fixed report cell only when its squeeze, chosen on those
-    seeds, is the stored one).
+    egg-stress, wet-soft-produce and soft-produce, for the suite's time: egg-stress has 21 cells and four
+    motor-set calibrations, wet-soft-produce 16 cells, soft-produce 14; the fixed report cell only when its
+    squeeze, chosen on those seeds, is the stored one).
 
     Every record must match, but on the payload a third may differ: the bottle's pour is decided by
     the last bits of the BLAS kernels, which differ between CPUs (its records reproduce the file where
@@ -194,7 +194,7 @@ def test_the_first_two_seeds_reproduce_the_file(name, tmp_path_factory):
                         f"{', '.join(kernels) or 'no OpenBLAS'}: its pour comes out differently (docs/reproducibility.md)")
 
     rep = _file(name)
-    seeds = 1 if name in ("egg-stress", "wet-soft-produce") else 2
+    seeds = 1 if name in ("egg-stress", "wet-soft-produce", "soft-produce") else 2
     train_dir = tmp_path_factory.getbasetemp() / "report_train"   # shared with the trial report's test
     result = run_study(load_study(name).with_trials(seeds), hand=load_hand(), pool=UnitPool(workers=2),
                        train_dir=train_dir)

@@ -85,7 +85,8 @@ def test_wheel_in_a_fresh_venv_runs_a_task_from_an_empty_directory(tmp_path):
     env_dir = tmp_path / "venv"
     venv.EnvBuilder(with_pip=True).create(env_dir)
     py = env_dir / "bin" / "python"
-    _run([str(py), "-m", "pip", "install", "--quiet", "--require-hashes", "--no-deps", "-r", str(LOCK)],
+    # --no-compile: the dependencies' byte-code is not what this test checks (a third of the install's time)
+    _run([str(py), "-m", "pip", "install", "--quiet", "--no-compile", "--require-hashes", "--no-deps", "-r", str(LOCK)],
          cwd=tmp_path, timeout=1200)
     if os.environ.get("KS_LATEST_BUILD_TOOLS") == "1":
         _run([str(py), "-m", "pip", "install", "--quiet", "--upgrade", "pip", "setuptools", "wheel"], cwd=tmp_path,
