@@ -123,11 +123,7 @@ class SlipRegulator:
         v = np.asarray(load, dtype=float)
         tau = self.config.load_tau
         if tau > 0.0 and v.ndim == 1:
-            if self._load_v is None or self._load_v.shape != v.shape:
-                self._load_v = v.copy()
-            else:
-                self._load_v = self._load_v + dt / (tau + dt) * (v - self._load_v)
-            v = self._load_v
+            self._load_v = v = _low_pass(self._load_v, v, dt, tau)
         return float(v) if v.ndim == 0 else _magnitude(v)
 
     def reset(self, s: float = 0.0) -> None:
@@ -159,9 +155,7 @@ class SlipRegulator:
         self._load_rate += a * (d - self._load_rate)
         r = f if readings is None else np.ascontiguousarray(readings, dtype=float).reshape(-1, 3)
         if c.ratio_tau > 0.0:   # the low-passed readings, against the learned thresholds (module docstring)
-            self._rf = r.copy() if self._rf is None or self._rf.shape != r.shape else \
-                self._rf + dt / (c.ratio_tau + dt) * (r - self._rf)
-            r = self._rf
+            self._rf = r = _low_pass(self._rf, r, dt, c.ratio_tau)
             thr = self._thr if self._thr is not None and len(self._thr) == n else np.full(n, np.inf)
         else:
             thr = np.full(n, (1.0 - c.detect_margin) * self.mu)
@@ -183,6 +177,14 @@ class SlipRegulator:
         self.s, self.target_ = _step(f, self.s, level, dt, max(f_wrench, need), boost, c.floor,
                                      c.safety * c.force_limit, c.gain, c.max_rate)
         return self.s
+
+
+def _low_pass(prev: np.ndarray | None, x: np.ndarray, dt: float, tau: float) -> np.ndarray:
+    """One step of a first-order low-pass over ``tau`` s of ``x``: ``prev`` moved by ``dt / (tau + dt)``
+    of the way to ``x``; starts at ``x`` (no ``prev``, or another shape)."""
+    if prev is None or prev.shape != x.shape:
+        return x.copy()
+    return prev + dt / (tau + dt) * (x - prev)
 
 
 @njit(cache=True)
