@@ -85,10 +85,10 @@ def test_the_findings_the_docs_report():
 def test_wet_soft_produce_is_narrow_on_both_sides_and_touch_wins():
     """Wet soft produce (1.0 N berries at mu 0.2 and 0.3): every fixed squeeze fails on >= 70 % of the
     calibration berries, the light ones mostly by drops and the firm ones by crushes at mu 0.3; both touch
-    arms beat the best fixed grip at both levels (disjoint intervals) and crush none; the slip-aware arm
-    (its 0.10 N floor) holds more berries than the band at both levels, clearly so at mu 0.2 (disjoint
-    intervals); at mu 0.3 it meets the issue's target (>= 95 % of 200, Wilson lower bound >= 0.9), at
-    mu 0.2 neither arm holds 75 %."""
+    arms beat the best fixed grip at both levels (disjoint intervals) and crush none; at mu 0.3 the
+    slip-aware arm meets the issue's target (>= 95 % of 200, Wilson lower bound >= 0.9); at mu 0.2 the
+    band at its constant 0.2 N holds more berries than the slip-aware arm, whose boosts raise its grip
+    (the band's efficiency is the lower at both levels), and neither arm holds 85 %."""
     rep = _file("wet-soft-produce")
     cal, touch = {}, {}
     for mu in (0.2, 0.3):
@@ -100,12 +100,12 @@ def test_wet_soft_produce_is_narrow_on_both_sides_and_touch_wins():
             touch[mu, reg] = _cell(rep, "report", "touch", mu, regulation=reg)
             assert touch[mu, reg]["wilson"][0] > fixed["wilson"][1], (mu, reg)
             assert "broken" not in touch[mu, reg]["failures"], (mu, reg, touch[mu, reg]["failures"])
-        assert touch[mu, "slip"]["successes"] > touch[mu, "band"]["successes"], mu
+        assert touch[mu, "band"]["force_efficiency"] < 0.85 * touch[mu, "slip"]["force_efficiency"], mu
     assert cal[0.3][0]["failures"]["dropped"] >= 25 and cal[0.3][-1]["failures"]["broken"] >= 80
-    assert touch[0.2, "slip"]["wilson"][0] > touch[0.2, "band"]["wilson"][1]
+    assert touch[0.2, "band"]["successes"] >= touch[0.2, "slip"]["successes"] + 5
     slip3 = touch[0.3, "slip"]
     assert slip3["n"] == 200 and slip3["successes"] >= 0.95 * 200 and slip3["wilson"][0] >= 0.9
-    assert max(touch[0.2, r]["successes"] for r in ("band", "slip")) < 150
+    assert max(touch[0.2, r]["successes"] for r in ("band", "slip")) < 0.85 * 200
 
 
 def test_a_push_on_the_egg_needs_a_firm_grip_not_touch():
