@@ -25,7 +25,8 @@ from pathlib import Path
 from typing import Any
 
 from ks_cli.studies.cells import RULES, CellKey, cell_summary, winners
-from ks_cli.studies.regression import cell_options, config_fingerprint
+from ks_cli.studies.least_grip import annotate_least_grip
+from ks_cli.studies.regression import cell_options, config_fingerprint, trial_record
 from ks_cli.studies.spec import StudySpec, load_configs
 from ks_cli.studies.units import StudyRecord, Unit, load_record, run_unit, save_record
 
@@ -65,8 +66,11 @@ def _touch_keys(spec: StudySpec, cfg: Any, task: str, cond: str, sev: float | No
     bands = spec.touch.bands or ((cfg.grasp.force_min, cfg.grasp.force_max),)
     limits = spec.touch.force_limits or (cfg.object.force_limit,)
     regs: tuple[str | None, ...] = spec.touch.regulations or (None,)
+    # the slip-aware regulator has no band (ks_cli.control.slip): one cell per break-limit prior, with the
+    # config's band as its identity, however many bands the band regulator sweeps
+    own = ((cfg.grasp.force_min, cfg.grasp.force_max),)
     return [CellKey(task, cond, sev, "touch", split, force_min=b[0], force_max=b[1], force_limit=lim, regulation=r)
-            for r in regs for b in bands for lim in limits]
+            for r in regs for b in (own if (r or cfg.grasp.regulation) == "slip" else bands) for lim in limits]
 
 
 def plan_cells(spec: StudySpec, configs: dict[str, Any], phase: str,
@@ -236,10 +240,13 @@ def _squeeze_of(winner: dict[str, Any], keys: list[CellKey]) -> float:
 
 
 def _summaries(keys: list[CellKey], records: list[StudyRecord]) -> list[dict[str, Any]]:
+    """The cells' summaries, with the least-grip ladder's fields where the study runs one
+    (`ks_cli.studies.least_grip`)."""
     by: dict[CellKey, list[StudyRecord]] = {}
     for r in records:
         by.setdefault(r.cell, []).append(r)
-    return [cell_summary(k, by.get(k, [])) for k in keys]
+    cells = [cell_summary(k, by.get(k, [])) for k in keys]
+    return annotate_least_grip(cells, [[trial_record(r) for r in by.get(k, [])] for k in keys])
 
 
 def write_result(path: Path, result: StudyResult, *, force: bool = False) -> Path:

@@ -4,7 +4,9 @@
   and object force ranges, re-perception counts and the paper's grip force (docs/tasks.md,
   "Trial report");
 * ``squeeze_sweep``: per task one row of the fixed squeezes with ``k/n`` and the grip, and the winner;
-* ``regulation_sweep``: one row per regulation band x break-limit prior.
+* ``regulation_sweep``: one row per regulation band x break-limit prior;
+* ``least_grip``: the least-grip ladder (`ks_cli.studies.least_grip`), one row per touch cell and the
+  hindsight oracle, one column per setting.
 
 `update_docs` replaces the generated block ``<!-- NAME:start -->`` ... ``<!-- NAME:end -->`` of a
 document (NAME: the study's name) with the table, so that the docs print what the study measured.
@@ -18,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from ks_cli.errors import KsError
+from ks_cli.studies.least_grip import ladder_rungs, setting_of
 
 #: The paper's grip force while held (N, Figs. 6e and 7e), printed beside the tables.
 PAPER_GRIP_FORCE = {"egg": (2.38, 3.16), "ketchup": (2.38, 4.26)}
@@ -107,6 +110,42 @@ def regulation_sweep(cells: Sequence[dict[str, Any]], winners: Sequence[dict[str
     return "\n".join(out)
 
 
+def _setting_label(c: dict[str, Any]) -> str:
+    cond = c["condition"]
+    return c["task"] if cond == "nominal" else f"{c['task']}, {cond}" + ("" if c["severity"] is None else f" {c['severity']:g}")
+
+
+def least_grip(cells: Sequence[dict[str, Any]], winners: Sequence[dict[str, Any]]) -> str:
+    """The least-grip ladder (`ks_cli.studies.least_grip`): one column per setting, one row per touch cell
+    (the ladder's targets ascending, then the other touch cells), then the hindsight oracle; each entry
+    ``k/n; efficiency against the least holding grip; the monitors' efficiency``."""
+    rungs = ladder_rungs(cells)
+    settings = list(rungs)
+    touch = [c for c in cells if c["arm"] == "touch" and setting_of(c) in rungs]
+    def row_of(c: dict[str, Any]) -> tuple[Any, ...]:
+        ladder = c.get("regulation") == "band" and c["band_n"][0] == c["band_n"][1]
+        return (0, c["band_n"][0], "") if ladder else (1, 0.0, c.get("regulation") or "", *c["band_n"])
+    rows = sorted({row_of(c) for c in touch})
+    def num(v: Any) -> str:
+        return "-" if v is None else f"{v:.2f}"
+    lines = ["| touch: held; against the least holding grip; the monitors' efficiency | "
+             + " | ".join(_setting_label(cells[rungs[s][0][1]]) for s in settings) + " |",
+             "|---|" + "---|" * len(settings)]
+    for r in rows:
+        label = f"band at {r[1]:g} N" if r[0] == 0 else (
+            "slip-aware" if r[2] == "slip" else f"{r[2] or 'touch'} {r[3]:g}-{r[4]:g} N")
+        parts = []
+        for s in settings:
+            c = next((c for c in touch if setting_of(c) == s and row_of(c) == r), None)
+            parts.append("-" if c is None else f"{c['successes']}/{c['n']}; {num(c.get('least_grip_efficiency'))}; "
+                                                f"{num(c['force_efficiency'])}")
+        lines.append(f"| {label} | " + " | ".join(parts) + " |")
+    oracle = [cells[rungs[s][0][1]]["least_grip_oracle"] for s in settings]
+    lines.append("| oracle (hindsight, labelled): the least target that held each seed | "
+                 + " | ".join(f"{k}/{n}" for k, n in oracle) + " |")
+    return "\n".join(lines)
+
+
 @dataclass(frozen=True)
 class Table:
     """A named table: how it renders and what a study needs to fill it."""
@@ -132,10 +171,19 @@ def _touch_unfit(spec: Any) -> str | None:
     return "needs [arms.touch]" if spec.touch is None else None
 
 
+def _ladder_unfit(spec: Any) -> str | None:
+    t = spec.touch
+    points = [b for b in (t.bands or ()) if b[0] == b[1]] if t is not None else []
+    if t is None or len(points) < 2 or "band" not in (t.regulations or ()):
+        return 'needs [arms.touch] with regulation = ["band", ...] and two or more point bands (band_n = [[c, c], ...])'
+    return None
+
+
 TABLES: dict[str, Table] = {
     "trial_report": Table("trial_report", lambda cells, winners: trial_report(cells), _report_unfit),
     "squeeze_sweep": Table("squeeze_sweep", squeeze_sweep, _squeeze_unfit),
     "regulation_sweep": Table("regulation_sweep", regulation_sweep, _touch_unfit),
+    "least_grip": Table("least_grip", least_grip, _ladder_unfit),
 }
 
 
@@ -163,5 +211,5 @@ def update_docs(docs: Path, name: str, head: str, table: str) -> None:
     atomic_write_text(docs, text[:i] + generated_block(name, head, table) + text[j + len(end):])
 
 
-__all__ = ["PAPER_GRIP_FORCE", "TABLES", "Table", "generated_block", "markers", "regulation_sweep", "squeeze_sweep",
+__all__ = ["PAPER_GRIP_FORCE", "TABLES", "Table", "generated_block", "least_grip", "markers", "regulation_sweep", "squeeze_sweep",
            "trial_report", "update_docs"]

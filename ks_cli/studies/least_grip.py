@@ -1,0 +1,78 @@
+"""The least constant grip that held each trial: a hindsight ladder of replays (docs/studies.md,
+"The least-grip ladder").
+
+A study whose touch arm runs the band regulator (``regulation = "band"``) at two or more point bands
+(``band_n = [[c, c], ...]``: a constant grip target ``c``, N) runs every seed of a setting (task,
+condition, severity, split) once per target: a ladder. Afterwards, per seed, the least target that held
+the object (the trial succeeded) is the least constant grip that would have held it, and that trial's
+mean grip (``grip_force_mean``) is the seed's *least holding grip*. Every cell of a setting with a
+ladder then gets
+
+* ``least_grip_efficiency``: the mean over the cell's successful trials whose seed some rung held of
+  the trial's mean grip over the seed's least holding grip (issue 22's force efficiency measured against
+  what held, where the cells' ``force_efficiency`` uses the monitors' point-contact bound,
+  docs/simulation.md "Force efficiency"); null when no trial qualifies;
+* ``least_grip_n``: the number of trials in that mean;
+* ``least_grip_oracle``: ``[held, seeds]``, the seeds that some rung held, of the setting's seeds: the
+  ceiling of a constant grip chosen per trial in hindsight (an oracle, labelled as one).
+
+The ladder's step rounds the least grip up (the least target that held lies between the held rung and
+the one below), so the efficiencies are low by at most the ratio of neighbouring rungs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+Setting = tuple[Any, ...]
+
+
+def setting_of(cell: dict[str, Any]) -> Setting:
+    """The trials a ladder replays: same task, condition, severity and seed split."""
+    return cell["task"], cell["condition"], cell["severity"], cell["split"]
+
+
+def ladder_rungs(cells: Sequence[dict[str, Any]]) -> dict[Setting, list[tuple[float, int]]]:
+    """Per setting with two or more point bands of the band regulator: ``(target N, cell index)``,
+    the targets ascending."""
+    out: dict[Setting, list[tuple[float, int]]] = {}
+    for i, c in enumerate(cells):
+        band = c.get("band_n")
+        if c["arm"] == "touch" and c.get("regulation") == "band" and band is not None and band[0] == band[1]:
+            out.setdefault(setting_of(c), []).append((float(band[0]), i))
+    return {s: sorted(r) for s, r in out.items() if len(r) >= 2}
+
+
+def least_holding_grips(ladder: Sequence[tuple[float, Sequence[dict[str, Any]]]]) -> dict[int, tuple[float, float]]:
+    """``seed -> (target, grip)``: the least target of ``ladder`` ((target, trial records) ascending) whose
+    trial of that seed succeeded, and that trial's mean grip (N)."""
+    least: dict[int, tuple[float, float]] = {}
+    for target, trials in ladder:
+        for t in trials:
+            if t["success"] and int(t["seed"]) not in least:
+                least[int(t["seed"])] = (target, float(t["grip_force_mean"]))
+    return least
+
+
+def annotate_least_grip(cells: Sequence[dict[str, Any]], trials: Sequence[Sequence[dict[str, Any]]]
+                        ) -> list[dict[str, Any]]:
+    """``cells`` (summaries, `ks_cli.studies.cells.cell_summary`) with the ladder's fields (module
+    docstring) on every cell of a setting that has a ladder; ``trials[i]`` are cell i's trial records
+    (`ks_cli.studies.regression.trial_record`: ``seed``, ``success``, ``grip_force_mean``)."""
+    out = [dict(c) for c in cells]
+    for setting, rungs in ladder_rungs(cells).items():
+        least = least_holding_grips([(target, trials[i]) for target, i in rungs])
+        seeds = {int(t["seed"]) for _, i in rungs for t in trials[i]}
+        for i, c in enumerate(cells):
+            if setting_of(c) != setting:
+                continue
+            ratios = [float(t["grip_force_mean"]) / least[int(t["seed"])][1] for t in trials[i]
+                      if t["success"] and int(t["seed"]) in least and least[int(t["seed"])][1] > 0.0]
+            out[i]["least_grip_efficiency"] = round(sum(ratios) / len(ratios), 4) if ratios else None
+            out[i]["least_grip_n"] = len(ratios)
+            out[i]["least_grip_oracle"] = [len(least), len(seeds)]
+    return out
+
+
+__all__ = ["annotate_least_grip", "ladder_rungs", "least_holding_grips", "setting_of"]
