@@ -15,7 +15,7 @@ from ks_cli.studies.spec import load_study, shipped_studies
 
 HEAD = 'description = "a test"\ntasks = ["grape"]\n'
 BODY = '[seeds]\nreport = [0, 1]\n\n[arms.touch]\n\n[conditions.nominal]\n'
-SHIPPED = ("egg-stress", "payload", "push", "regulation-sweep", "slippery", "soft-produce", "squeeze-sweep",
+SHIPPED = ("egg-stress", "least-grip", "payload", "push", "regulation-sweep", "slippery", "soft-produce", "squeeze-sweep",
            "touch-vs-best-fixed", "trial-report", "wet-soft-produce")
 
 
@@ -50,7 +50,8 @@ def test_shipped_studies_parse_with_disjoint_seeds():
         conditions = {"slippery": (("slippery", (0.2,)),), "soft-produce": (("soft", (0.6, 1.0)),),
                       "payload": (("payload", (200.0,)),), "push": (("push", (5.0,)),),
                       "egg-stress": (("fast_carry", (1.0,)), ("size_error", (5.0,)), ("motor_mismatch", (20.0,))),
-                      "wet-soft-produce": (("slippery+soft=1", (0.2, 0.3)),)}
+                      "wet-soft-produce": (("slippery+soft=1", (0.2, 0.3)),),
+                      "least-grip": (("soft", (1.0,)), ("slippery+soft=1", (0.2, 0.3)))}
         assert spec.name == name and spec.conditions == conditions.get(name, (("nominal", (None,)),))
         if spec.report_seeds is not None and spec.calibration_seeds is not None:
             assert spec.report_seeds[1] < spec.calibration_seeds[0]
@@ -95,6 +96,9 @@ def test_shipped_studies_parse_with_disjoint_seeds():
     ('description = "t"\ntasks = ["grape", "egg"]\n' + BODY.replace(
         "[arms.touch]", '[arms.fixed]\nsqueeze = "grid"\nsqueeze_mm = { grape = [2] }'),
      "s.toml: [arms.fixed] 'squeeze_mm' per task must name exactly the study's tasks ['grape', 'egg'], got ['grape']"),
+    (HEAD + 'table = "least_grip"\n' + BODY.replace("[arms.touch]", '[arms.touch]\nregulation = ["band"]\nband_n = [[0.1, 0.1], [0.2, 0.4]]'),
+     "s.toml: 'table' 'least_grip' needs [arms.touch] with regulation = [\"band\", ...] and two or more point bands "
+     "(band_n = [[c, c], ...])"),
     (HEAD + BODY.replace("[arms.touch]", '[episode]\nactuation = "position"\nmotor_network = true\n\n[arms.touch]'),
      's.toml: [episode] \'motor_network\' needs actuation = "current" (the network maps forces to motor currents)'),
 ])
@@ -149,7 +153,7 @@ def test_command_line_errors(tmp_path, capsys):
     assert _err(capsys, ["study"]) == \
         "error: give a study file or the name of a shipped study (`ks study --list` names them)"
     assert _err(capsys, ["study", "nosuch"]) == (
-        "error: nosuch: no such study file, and no shipped study of that name (shipped: egg-stress, payload, push, "
+        "error: nosuch: no such study file, and no shipped study of that name (shipped: egg-stress, least-grip, payload, push, "
         "regulation-sweep, slippery, soft-produce, squeeze-sweep, touch-vs-best-fixed, trial-report, wet-soft-produce; `ks study --list`)")
     assert _err(capsys, ["study", "trial-report", "--trials", "0"]) == "error: --trials must be >= 1, got 0"
     msg = _err(capsys, ["study", "trial-report", "--tasks", "bread"])

@@ -4,7 +4,7 @@ and ``plots/``).
 * `training`: the ``--train`` pipeline from the shipped sample data (ingest -> fit -> classifier ->
   motor network), reused by seed;
 * `task_run`: ``ks run-task``'s one episode or N trials as a ``task_run`` artifact;
-* `spec`, `conditions`, `units`, `cells`, `runner`, `outputs`, `tables`, `regression`: ``ks study``,
+* `spec`, `conditions`, `units`, `cells`, `least_grip`, `runner`, `outputs`, `tables`, `regression`: ``ks study``,
   a study file's tasks x arms x conditions x seeds on one `ks_cli.parallel.UnitPool`, its winner
   rules, tables, ``study.h5``, figure and regression file (docs/studies.md).
 """

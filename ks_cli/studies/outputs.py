@@ -1,5 +1,6 @@
-"""What a finished study leaves behind: ``study.h5``, its figure, and on request its regression
-file and the generated table of a document (`finish_study`)."""
+"""What a finished study leaves behind: ``study.h5``, its figure (`ks_cli.plots.study`, or for a
+least-grip ladder `ks_cli.plots.least_grip`), and on request its regression file and the generated
+table of a document (`finish_study`)."""
 
 from __future__ import annotations
 
@@ -7,8 +8,9 @@ from pathlib import Path
 from typing import Any
 
 from ks_cli.errors import KsError
+from ks_cli.studies.least_grip import ladder_rungs, setting_of
 from ks_cli.studies.runner import StudyResult, write_result
-from ks_cli.studies.tables import TABLES, markers, update_docs
+from ks_cli.studies.tables import TABLES, markers, setting_label, update_docs
 
 
 def check_docs_target(spec: Any, docs: Path) -> None:
@@ -32,19 +34,34 @@ def docs_head(result: StudyResult, regression: Path | None) -> str:
     return f"`ks study {s.name}`: N = {n} trials per cell, {s.split} seeds {lo}-{hi}{where}:"
 
 
+def study_figure(png: Path, spec: Any, cells: list[dict[str, Any]]) -> Path:
+    """The study's figure from its cell summaries: a least-grip ladder's (`ks_cli.plots.least_grip`:
+    success and efficiency against the constant target, one column per setting), else
+    `ks_cli.plots.study.plot_study`'s."""
+    from ks_cli.plots.least_grip import plot_ladder
+    from ks_cli.plots.study import plot_study
+
+    rungs = ladder_rungs(cells)
+    if not rungs:
+        return plot_study(png, cells, title=f"{spec.name}: {spec.description}"[:120])
+    columns = [(setting_label(cells[r[0][1]]) + f", {setting[3]} seeds", [cells[i] for _, i in r],
+                [c for i, c in enumerate(cells) if setting_of(c) == setting and c["arm"] == "touch"
+                 and i not in {k for _, k in r}]) for setting, r in rungs.items()]
+    return plot_ladder(png, columns, title=f"{spec.name}: {spec.description}")   # wrapped, whole
+
+
 def finish_study(result: StudyResult, out: Path, *, png: Path, regression: Path | None = None,
                  docs: Path | None = None) -> Path:
     """Write ``study.h5`` (then remove the checkpoints), the figure, and the regression file and the
     document's table when asked; returns the figure's path."""
     from ks_cli.parallel import discard_checkpoint
-    from ks_cli.plots.study import plot_study
     from ks_cli.studies.regression import regression_file, write_regression
 
     write_result(out, result, force=True)
     for ckpt in result.checkpoints:
         discard_checkpoint(ckpt)
     s = result.spec
-    figure = plot_study(png, result.cells, title=f"{s.name}: {s.description}"[:120])
+    figure = study_figure(png, s, result.cells)
     if regression is not None:
         write_regression(regression, regression_file(result))
     if docs is not None:
@@ -52,4 +69,4 @@ def finish_study(result: StudyResult, out: Path, *, png: Path, regression: Path 
     return figure
 
 
-__all__ = ["check_docs_target", "docs_head", "finish_study"]
+__all__ = ["check_docs_target", "docs_head", "finish_study", "study_figure"]

@@ -110,7 +110,8 @@ def regulation_sweep(cells: Sequence[dict[str, Any]], winners: Sequence[dict[str
     return "\n".join(out)
 
 
-def _setting_label(c: dict[str, Any]) -> str:
+def setting_label(c: dict[str, Any]) -> str:
+    """``task`` or ``task, condition level``: a setting's name in a table or a figure."""
     cond = c["condition"]
     return c["task"] if cond == "nominal" else f"{c['task']}, {cond}" + ("" if c["severity"] is None else f" {c['severity']:g}")
 
@@ -129,7 +130,7 @@ def least_grip(cells: Sequence[dict[str, Any]], winners: Sequence[dict[str, Any]
     def num(v: Any) -> str:
         return "-" if v is None else f"{v:.2f}"
     lines = ["| touch: held; against the least holding grip; the monitors' efficiency | "
-             + " | ".join(_setting_label(cells[rungs[s][0][1]]) for s in settings) + " |",
+             + " | ".join(setting_label(cells[rungs[s][0][1]]) for s in settings) + " |",
              "|---|" + "---|" * len(settings)]
     for r in rows:
         label = f"band at {r[1]:g} N" if r[0] == 0 else (
@@ -211,5 +212,5 @@ def update_docs(docs: Path, name: str, head: str, table: str) -> None:
     atomic_write_text(docs, text[:i] + generated_block(name, head, table) + text[j + len(end):])
 
 
-__all__ = ["PAPER_GRIP_FORCE", "TABLES", "Table", "generated_block", "least_grip", "markers", "regulation_sweep", "squeeze_sweep",
+__all__ = ["PAPER_GRIP_FORCE", "TABLES", "Table", "generated_block", "least_grip", "markers", "setting_label", "regulation_sweep", "squeeze_sweep",
            "trial_report", "update_docs"]

@@ -1,0 +1,183 @@
+"""The least-grip ladder (`ks_cli.studies.least_grip`): per seed the least constant target that held,
+each cell's efficiency against that seed's least holding grip, the hindsight oracle, the table, the
+planned cells; and the shipped ``least-grip`` study's regression file: consistent with its trials,
+printed in docs/tasks.md, and the findings the docs report. No simulation."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from ks_cli.studies.least_grip import annotate_least_grip, ladder_rungs, least_holding_grips
+from ks_cli.studies.regression import load_regression
+from ks_cli.studies.tables import TABLES, markers
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _cell(band: tuple[float, float] | None, regulation: str, *, split: str = "calibration",
+          severity: float = 1.0) -> dict:
+    c = {"task": "grape", "condition": "soft", "severity": severity, "arm": "touch", "split": split,
+         "regulation": regulation, "band_n": list(band) if band else [0.2, 0.2], "force_limit_n": 0.5,
+         "n": 4, "successes": 0, "force_efficiency": 3.0}
+    return c
+
+
+def _trials(held: dict[int, float | None]) -> list[dict]:
+    """seed -> mean grip of a held trial, or None for a failed one."""
+    return [{"seed": s, "success": g is not None, "grip_force_mean": 0.0 if g is None else g} for s, g in held.items()]
+
+
+def _ladder() -> tuple[list[dict], list[list[dict]]]:
+    cells = [_cell((0.1, 0.1), "band"), _cell((0.2, 0.2), "band"), _cell(None, "slip")]
+    trials = [_trials({0: 0.12, 1: None, 2: None, 3: 0.10}),    # 0.1 N: seeds 0 and 3 held
+              _trials({0: 0.24, 1: 0.25, 2: None, 3: None}),    # 0.2 N: seeds 0 and 1
+              _trials({0: 0.36, 1: 0.50, 2: 0.30, 3: None})]    # slip-aware: seeds 0-2
+    return cells, trials
+
+
+def test_each_seed_is_measured_against_the_least_target_that_held_it():
+    cells, trials = _ladder()
+    assert least_holding_grips([(0.1, trials[0]), (0.2, trials[1])]) == {0: (0.1, 0.12), 3: (0.1, 0.10),
+                                                                         1: (0.2, 0.25)}
+    out = annotate_least_grip(cells, trials)
+    # 0.1 N: seeds 0, 3 against themselves; 0.2 N: 0.24 / 0.12 and 0.25 / 0.25; slip: 0.36 / 0.12 and
+    # 0.50 / 0.25 (seed 2, held by no target, is left out of every mean)
+    assert [c["least_grip_efficiency"] for c in out] == [pytest.approx(1.0), pytest.approx(1.5), pytest.approx(2.5)]
+    assert [c["least_grip_n"] for c in out] == [2, 2, 2]
+    assert all(c["least_grip_oracle"] == [3, 4] for c in out)
+    assert "least_grip_efficiency" not in cells[0]   # the input summaries are left alone
+
+
+def test_a_ladder_needs_two_point_bands_of_the_band_regulator_in_the_same_setting():
+    cells, trials = _ladder()
+    assert list(ladder_rungs(cells)) == [("grape", "soft", 1.0, "calibration")]
+    one = annotate_least_grip(cells[1:], trials[1:])   # one point band: no ladder
+    assert all("least_grip_efficiency" not in c for c in one)
+    wide = [_cell((0.1, 0.2), "band"), _cell((0.2, 0.3), "band")]   # bands, not constant targets
+    assert ladder_rungs(wide) == {}
+    other = [cells[0], _cell((0.2, 0.2), "band", severity=0.6)]   # two settings, one target each
+    assert ladder_rungs(other) == {}
+    split = cells + [_cell((0.2, 0.2), "band", split="report")]   # a report cell is another setting
+    out = annotate_least_grip(split, trials + [_trials({0: 0.3})])
+    assert "least_grip_efficiency" not in out[-1] and out[1]["least_grip_efficiency"] == pytest.approx(1.5)
+
+
+def test_no_qualifying_trial_gives_null_not_a_number():
+    cells, trials = _ladder()
+    trials[2] = _trials({0: None, 1: None, 2: 0.3, 3: None})   # slip held only the seed no target held
+    assert annotate_least_grip(cells, trials)[2]["least_grip_efficiency"] is None
+
+
+def test_the_table_rows_are_the_targets_then_the_other_arms_then_the_oracle():
+    cells, trials = _ladder()
+    out = annotate_least_grip(cells, trials)
+    for c, t in zip(out, trials):
+        c["successes"] = sum(x["success"] for x in t)
+    lines = TABLES["least_grip"].render(out, []).splitlines()
+    assert lines[0].endswith("| grape, soft 1 |")
+    assert lines[2:] == ["| band at 0.1 N | 2/4; 1.00; 3.00 |", "| band at 0.2 N | 2/4; 1.50; 3.00 |",
+                         "| slip-aware | 3/4; 2.50; 3.00 |",
+                         "| oracle (hindsight, labelled): the least target that held each seed | 3/4 |"]
+
+
+def test_the_slip_aware_cells_do_not_multiply_by_the_band_grid():
+    from ks_cli.studies.runner import plan_cells
+    from ks_cli.studies.spec import load_configs, load_study
+
+    spec = load_study("least-grip")
+    keys = plan_cells(spec, load_configs(spec), "calibration")
+    assert len(keys) == 3 * (7 + 1)
+    slip = [k for k in keys if k.regulation == "slip"]
+    assert len(slip) == 3 and {(k.force_min, k.force_max) for k in slip} == {(0.2, 0.2)}   # the config's band
+
+
+# ----------------------------------------------------------------------------- the shipped study
+
+def _file() -> dict:
+    return load_regression(REPO / "tests" / "regression" / "studies" / "least-grip.json")
+
+
+def test_the_regression_file_is_its_trials_ladder():
+    rep = _file()
+    cells = [{k: v for k, v in c.items() if not k.startswith("least_grip")} for c in rep["cells"]]
+    again = annotate_least_grip(cells, [c["trials"] for c in rep["cells"]])
+    for stored, fresh in zip(rep["cells"], again, strict=True):
+        assert stored["n"] == len(stored["trials"]) == 100
+        assert stored["successes"] == sum(t["success"] for t in stored["trials"])
+        for k in ("least_grip_efficiency", "least_grip_n", "least_grip_oracle"):
+            assert stored[k] == fresh[k], (stored["condition"], stored["severity"], stored["band_n"], k)
+
+
+def test_the_docs_print_the_ladder_table():
+    rep = _file()
+    text = (REPO / "docs" / "tasks.md").read_text(encoding="utf-8")
+    start, end = markers("least-grip")
+    block = text[text.index(start):text.index(end)]
+    assert TABLES["least_grip"].render(rep["cells"], []) in block
+
+
+def test_a_ladder_study_draws_its_own_figure(tmp_path, monkeypatch):
+    from types import SimpleNamespace
+
+    import ks_cli.studies.outputs as outputs
+
+    cells, trials = _ladder()
+    cells = annotate_least_grip(cells, trials)
+    for c, t in zip(cells, trials):
+        c.update(successes=sum(x["success"] for x in t), wilson=[0.2, 0.8], failures={"dropped": 1})
+    written: list[Path] = []
+    monkeypatch.setattr(outputs, "write_result", lambda path, res, force: written.append(path))
+    result = SimpleNamespace(spec=SimpleNamespace(name="ladder", description="a test", table=None), cells=cells,
+                             checkpoints=[])
+    png = outputs.finish_study(result, tmp_path / "s.h5", png=tmp_path / "s.png")
+    assert png == tmp_path / "s.png" and png.stat().st_size > 10_000 and written == [tmp_path / "s.h5"]
+
+
+def test_the_findings_the_docs_report():
+    """docs/tasks.md, "The least constant grip that held each berry": against the least holding grip the
+    band's 0.2 N is near 1.5 and the slip-aware arm well above it; 0.175 N is within 1.5 at one or two
+    berries' cost; the monitors' point-contact need is far below what held the dry berry; a firmer grip
+    loses the wet berry at mu 0.2, and the hindsight ceiling there stays below 95 %."""
+    cells = _file()["cells"]
+    def get(severity: float, target: float | None) -> dict:
+        found = [c for c in cells if c["severity"] == severity and (
+            c["regulation"] == "slip" if target is None else c["regulation"] == "band" and c["band_n"] == [target, target])]
+        assert len(found) == 1
+        return found[0]
+    dry, wet2, wet3 = 1.0, 0.2, 0.3
+    for sev in (dry, wet2, wet3):
+        band, slip, lighter = get(sev, 0.2), get(sev, None), get(sev, 0.175)
+        assert slip["least_grip_efficiency"] > band["least_grip_efficiency"] + 0.25
+        assert lighter["least_grip_efficiency"] <= 1.5 < slip["least_grip_efficiency"]
+        assert band["successes"] - 2 <= lighter["successes"] <= band["successes"]
+    for sev in (dry, wet3):
+        assert 1.45 <= get(sev, 0.2)["least_grip_efficiency"] <= 1.7
+    assert get(dry, 0.2)["force_efficiency"] > 2.0 * get(dry, 0.2)["least_grip_efficiency"]   # the monitors' bound
+    assert get(wet2, 0.3)["successes"] <= get(wet2, 0.2)["successes"] - 20 <= get(dry, 0.3)["successes"] - 20
+    oracle = {sev: get(sev, 0.2)["least_grip_oracle"] for sev in (dry, wet2, wet3)}
+    assert oracle[wet2][0] < 95 <= min(oracle[dry][0], oracle[wet3][0]) and all(n == 100 for _, n in oracle.values())
+
+
+@pytest.mark.slow
+def test_the_first_seed_of_four_cells_reproduces_the_file(tmp_path_factory):
+    """The lowest and the shipped target and the slip-aware arm on the dry berry, and the shipped target at
+    mu 0.2, rerun on the first calibration seed, match the stored records (`RECORD_TOLERANCES`)."""
+    from ks_cli.config import load_hand
+    from ks_cli.studies.cells import CellKey
+    from ks_cli.studies.regression import record_disagreements, trial_record
+    from ks_cli.studies.runner import study_inputs
+    from ks_cli.studies.spec import load_study
+    from ks_cli.studies.units import Unit, run_unit
+
+    spec = load_study("least-grip").with_trials(1)
+    train_dir = tmp_path_factory.getbasetemp() / "report_train"   # shared with the other studies' tests
+    shared, _ = study_inputs(spec, load_hand(), train_dir)
+    chosen = [(1.0, [0.1, 0.1], "band"), (1.0, [0.2, 0.2], "band"), (1.0, [0.2, 0.2], "slip"), (0.2, [0.2, 0.2], "band")]
+    for sev, band, reg in chosen:
+        c = next(c for c in _file()["cells"] if (c["severity"], c["band_n"], c["regulation"]) == (sev, band, reg))
+        key = CellKey(c["task"], c["condition"], sev, "touch", "calibration", force_min=band[0], force_max=band[1],
+                      force_limit=c["force_limit_n"], regulation=reg)
+        got = trial_record(run_unit(Unit(key, 0, c["seeds"][0]), **shared))
+        assert not record_disagreements(got, c["trials"][0]), (sev, band, reg, got, c["trials"][0])
