@@ -52,7 +52,7 @@ def test_each_seed_is_measured_against_the_least_target_that_held_it():
 
 def test_a_ladder_needs_two_point_bands_of_the_band_regulator_in_the_same_setting():
     cells, trials = _ladder()
-    assert list(ladder_rungs(cells)) == [("grape", "soft", 1.0, "calibration")]
+    assert list(ladder_rungs(cells)) == [("grape", "soft", 1.0, "calibration", 0.5)]
     one = annotate_least_grip(cells[1:], trials[1:])   # one point band: no ladder
     assert all("least_grip_efficiency" not in c for c in one)
     wide = [_cell((0.1, 0.2), "band"), _cell((0.2, 0.3), "band")]   # bands, not constant targets
@@ -62,6 +62,23 @@ def test_a_ladder_needs_two_point_bands_of_the_band_regulator_in_the_same_settin
     split = cells + [_cell((0.2, 0.2), "band", split="report")]   # a report cell is another setting
     out = annotate_least_grip(split, trials + [_trials({0: 0.3})])
     assert "least_grip_efficiency" not in out[-1] and out[1]["least_grip_efficiency"] == pytest.approx(1.5)
+
+
+def test_one_ladder_per_break_limit_prior_and_the_fixed_grip_beside_a_single_ladder():
+    cells, trials = _ladder()
+    fixed = {"task": "grape", "condition": "soft", "severity": 1.0, "arm": "fixed", "split": "calibration",
+             "squeeze_mm": 2.0, "n": 4, "successes": 0, "force_efficiency": None}
+    out = annotate_least_grip(cells + [fixed], trials + [_trials({0: 0.6, 1: 0.5, 2: None, 3: None})])
+    assert out[-1]["least_grip_efficiency"] == pytest.approx((0.6 / 0.12 + 0.5 / 0.25) / 2)   # one ladder: measured
+    other = [dict(c, force_limit_n=1.0) for c in cells[:2]]   # the same targets under another prior
+    both = annotate_least_grip(cells + other + [fixed], trials + [_trials({0: None, 1: 0.2, 2: None, 3: None}),
+                                                                  _trials({0: 0.3, 1: None, 2: None, 3: None}), trials[0]])
+    assert len(ladder_rungs(cells + other)) == 2
+    assert both[3]["least_grip_oracle"] == [2, 4] and both[0]["least_grip_oracle"] == [3, 4]   # each its own
+    assert both[2]["least_grip_efficiency"] == pytest.approx(2.5)   # slip (prior 0.5) against the 0.5 N ladder
+    assert "least_grip_efficiency" not in both[-1]   # the fixed grip beside two ladders: against neither
+    table = TABLES["least_grip"].render([dict(c, successes=0) for c in both], []).splitlines()
+    assert table[0].endswith("| grape, soft 1, prior 0.5 N | grape, soft 1, prior 1 N |")
 
 
 def test_no_qualifying_trial_gives_null_not_a_number():

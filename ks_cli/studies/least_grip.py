@@ -3,10 +3,11 @@
 
 A study whose touch arm runs the band regulator (``regulation = "band"``) at two or more point bands
 (``band_n = [[c, c], ...]``: a constant grip target ``c``, N) runs every seed of a setting (task,
-condition, severity, split) once per target: a ladder. Afterwards, per seed, the least target that held
-the object (the trial succeeded) is the least constant grip that would have held it, and that trial's
-mean grip (``grip_force_mean``) is the seed's *least holding grip*. Every cell of a setting with a
-ladder then gets
+condition, severity, split) once per target: a ladder (one per break-limit prior). Afterwards, per
+seed, the least target that held the object (the trial succeeded) is the least constant grip that
+would have held it, and that trial's mean grip (``grip_force_mean``) is the seed's *least holding grip*. Every cell measured against a
+ladder (the setting's touch cells of the same prior, and its fixed-grip cells when the setting has one
+ladder) then gets
 
 * ``least_grip_efficiency``: the mean over the cell's successful trials whose seed some rung held of
   the trial's mean grip over the seed's least holding grip (issue 22's force efficiency measured against
@@ -33,15 +34,29 @@ def setting_of(cell: dict[str, Any]) -> Setting:
     return cell["task"], cell["condition"], cell["severity"], cell["split"]
 
 
+def ladder_of(cell: dict[str, Any]) -> Setting:
+    """A ladder's identity: its setting and the band regulator's break-limit prior (N), which sets the
+    back-off above the target; a touch cell belongs to the ladder of its setting and prior."""
+    return (*setting_of(cell), cell.get("force_limit_n"))
+
+
 def ladder_rungs(cells: Sequence[dict[str, Any]]) -> dict[Setting, list[tuple[float, int]]]:
-    """Per setting with two or more point bands of the band regulator: ``(target N, cell index)``,
-    the targets ascending."""
+    """Per ladder (`ladder_of`) with two or more point bands of the band regulator: ``(target N, cell
+    index)``, the targets ascending."""
     out: dict[Setting, list[tuple[float, int]]] = {}
     for i, c in enumerate(cells):
         band = c.get("band_n")
         if c["arm"] == "touch" and c.get("regulation") == "band" and band is not None and band[0] == band[1]:
-            out.setdefault(setting_of(c), []).append((float(band[0]), i))
+            out.setdefault(ladder_of(c), []).append((float(band[0]), i))
     return {s: sorted(r) for s, r in out.items() if len(r) >= 2}
+
+
+def ladder_members(cells: Sequence[dict[str, Any]], ladder: Setting) -> list[int]:
+    """The cells measured against ``ladder``: its setting's touch cells of the same prior, and the
+    setting's fixed-grip cells when the setting has this one ladder only."""
+    ladders = [k for k in ladder_rungs(cells) if k[:4] == ladder[:4]]
+    return [i for i, c in enumerate(cells) if setting_of(c) == ladder[:4] and (
+        ladder_of(c) == ladder if c["arm"] == "touch" else len(ladders) == 1)]
 
 
 def least_holding_grips(ladder: Sequence[tuple[float, Sequence[dict[str, Any]]]]) -> dict[int, tuple[float, float]]:
@@ -58,15 +73,13 @@ def least_holding_grips(ladder: Sequence[tuple[float, Sequence[dict[str, Any]]]]
 def annotate_least_grip(cells: Sequence[dict[str, Any]], trials: Sequence[Sequence[dict[str, Any]]]
                         ) -> list[dict[str, Any]]:
     """``cells`` (summaries, `ks_cli.studies.cells.cell_summary`) with the ladder's fields (module
-    docstring) on every cell of a setting that has a ladder; ``trials[i]`` are cell i's trial records
-    (`ks_cli.studies.regression.trial_record`: ``seed``, ``success``, ``grip_force_mean``)."""
+    docstring) on every cell measured against a ladder (`ladder_members`); ``trials[i]`` are cell i's
+    trial records (`ks_cli.studies.regression.trial_record`: ``seed``, ``success``, ``grip_force_mean``)."""
     out = [dict(c) for c in cells]
-    for setting, rungs in ladder_rungs(cells).items():
+    for ladder, rungs in ladder_rungs(cells).items():
         least = least_holding_grips([(target, trials[i]) for target, i in rungs])
         seeds = {int(t["seed"]) for _, i in rungs for t in trials[i]}
-        for i, c in enumerate(cells):
-            if setting_of(c) != setting:
-                continue
+        for i in ladder_members(cells, ladder):
             ratios = [float(t["grip_force_mean"]) / least[int(t["seed"])][1] for t in trials[i]
                       if t["success"] and int(t["seed"]) in least and least[int(t["seed"])][1] > 0.0]
             out[i]["least_grip_efficiency"] = round(sum(ratios) / len(ratios), 4) if ratios else None
@@ -75,4 +88,4 @@ def annotate_least_grip(cells: Sequence[dict[str, Any]], trials: Sequence[Sequen
     return out
 
 
-__all__ = ["annotate_least_grip", "ladder_rungs", "least_holding_grips", "setting_of"]
+__all__ = ["annotate_least_grip", "ladder_members", "ladder_of", "ladder_rungs", "least_holding_grips", "setting_of"]

@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from ks_cli.errors import KsError
-from ks_cli.studies.least_grip import ladder_rungs, setting_of
+from ks_cli.studies.least_grip import ladder_members, ladder_rungs
 from ks_cli.studies.runner import StudyResult, write_result
 from ks_cli.studies.tables import TABLES, markers, setting_label, update_docs
 
@@ -44,9 +44,9 @@ def study_figure(png: Path, spec: Any, cells: list[dict[str, Any]]) -> Path:
     rungs = ladder_rungs(cells)
     if not rungs:
         return plot_study(png, cells, title=f"{spec.name}: {spec.description}"[:120])
-    columns = [(setting_label(cells[r[0][1]]) + f", {setting[3]} seeds", [cells[i] for _, i in r],
-                [c for i, c in enumerate(cells) if setting_of(c) == setting and c["arm"] == "touch"
-                 and i not in {k for _, k in r}]) for setting, r in rungs.items()]
+    columns = [(setting_label(cells[r[0][1]]) + f", prior {k[4]:g} N, {k[3]} seeds", [cells[i] for _, i in r],
+                [cells[i] for i in ladder_members(cells, k) if cells[i]["arm"] == "touch" and i not in {j for _, j in r}])
+               for k, r in rungs.items()]
     return plot_ladder(png, columns, title=f"{spec.name}: {spec.description}")   # wrapped, whole
 
 

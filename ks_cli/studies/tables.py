@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from ks_cli.errors import KsError
-from ks_cli.studies.least_grip import ladder_rungs, setting_of
+from ks_cli.studies.least_grip import ladder_members, ladder_rungs
 
 #: The paper's grip force while held (N, Figs. 6e and 7e), printed beside the tables.
 PAPER_GRIP_FORCE = {"egg": (2.38, 3.16), "ketchup": (2.38, 4.26)}
@@ -117,31 +117,33 @@ def setting_label(c: dict[str, Any]) -> str:
 
 
 def least_grip(cells: Sequence[dict[str, Any]], winners: Sequence[dict[str, Any]]) -> str:
-    """The least-grip ladder (`ks_cli.studies.least_grip`): one column per setting, one row per touch cell
-    (the ladder's targets ascending, then the other touch cells), then the hindsight oracle; each entry
-    ``k/n; efficiency against the least holding grip; the monitors' efficiency``."""
-    rungs = ladder_rungs(cells)
-    settings = list(rungs)
-    touch = [c for c in cells if c["arm"] == "touch" and setting_of(c) in rungs]
+    """The least-grip ladder (`ks_cli.studies.least_grip`): one column per ladder (its setting, and its
+    break-limit prior where a setting has several), one row per touch cell (the ladder's targets
+    ascending, then the other touch cells), then the hindsight oracle; each entry ``k/n; efficiency
+    against the least holding grip; the monitors' efficiency``."""
+    ladders = ladder_rungs(cells)
+    members = {k: [cells[i] for i in ladder_members(cells, k) if cells[i]["arm"] == "touch"] for k in ladders}
     def row_of(c: dict[str, Any]) -> tuple[Any, ...]:
         ladder = c.get("regulation") == "band" and c["band_n"][0] == c["band_n"][1]
         return (0, c["band_n"][0], "") if ladder else (1, 0.0, c.get("regulation") or "", *c["band_n"])
-    rows = sorted({row_of(c) for c in touch})
+    rows = sorted({row_of(c) for cs in members.values() for c in cs})
     def num(v: Any) -> str:
         return "-" if v is None else f"{v:.2f}"
+    def head(k: tuple[Any, ...]) -> str:
+        shared = sum(1 for j in ladders if j[:4] == k[:4]) > 1
+        return setting_label(cells[ladders[k][0][1]]) + (f", prior {k[4]:g} N" if shared else "")
     lines = ["| touch: held; against the least holding grip; the monitors' efficiency | "
-             + " | ".join(setting_label(cells[rungs[s][0][1]]) for s in settings) + " |",
-             "|---|" + "---|" * len(settings)]
+             + " | ".join(head(k) for k in ladders) + " |", "|---|" + "---|" * len(ladders)]
     for r in rows:
         label = f"band at {r[1]:g} N" if r[0] == 0 else (
             "slip-aware" if r[2] == "slip" else f"{r[2] or 'touch'} {r[3]:g}-{r[4]:g} N")
         parts = []
-        for s in settings:
-            c = next((c for c in touch if setting_of(c) == s and row_of(c) == r), None)
+        for k in ladders:
+            c = next((c for c in members[k] if row_of(c) == r), None)
             parts.append("-" if c is None else f"{c['successes']}/{c['n']}; {num(c.get('least_grip_efficiency'))}; "
                                                 f"{num(c['force_efficiency'])}")
         lines.append(f"| {label} | " + " | ".join(parts) + " |")
-    oracle = [cells[rungs[s][0][1]]["least_grip_oracle"] for s in settings]
+    oracle = [cells[ladders[k][0][1]]["least_grip_oracle"] for k in ladders]
     lines.append("| oracle (hindsight, labelled): the least target that held each seed | "
                  + " | ".join(f"{k}/{n}" for k, n in oracle) + " |")
     return "\n".join(lines)
