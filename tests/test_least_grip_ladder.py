@@ -1,7 +1,8 @@
 """The least-grip ladder (`ks_cli.studies.least_grip`): per seed the least constant target that held,
 each cell's efficiency against that seed's least holding grip, the hindsight oracle, the table, the
 planned cells; and the shipped ``least-grip`` study's regression file: consistent with its trials,
-printed in docs/tasks.md, and the findings the docs report. No simulation."""
+printed in docs/tasks.md, and the findings the docs report. No simulation but the slow reproduction of four
+cells' first seed."""
 
 from __future__ import annotations
 
