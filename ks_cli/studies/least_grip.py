@@ -51,12 +51,14 @@ def ladder_rungs(cells: Sequence[dict[str, Any]]) -> dict[Setting, list[tuple[fl
     return {s: sorted(r) for s, r in out.items() if len(r) >= 2}
 
 
-def ladder_members(cells: Sequence[dict[str, Any]], ladder: Setting) -> list[int]:
-    """The cells measured against ``ladder``: its setting's touch cells of the same prior, and the
-    setting's fixed-grip cells when the setting has this one ladder only."""
-    ladders = [k for k in ladder_rungs(cells) if k[:4] == ladder[:4]]
+def ladder_members(cells: Sequence[dict[str, Any]], ladder: Setting,
+                   rungs: dict[Setting, list[tuple[float, int]]]) -> list[int]:
+    """The cells measured against ``ladder`` (of ``rungs``, `ladder_rungs` of ``cells``): its setting's
+    touch cells of the same prior, and the setting's fixed-grip cells when the setting has this one
+    ladder only."""
+    alone = sum(1 for k in rungs if k[:4] == ladder[:4]) == 1
     return [i for i, c in enumerate(cells) if setting_of(c) == ladder[:4] and (
-        ladder_of(c) == ladder if c["arm"] == "touch" else len(ladders) == 1)]
+        ladder_of(c) == ladder if c["arm"] == "touch" else alone)]
 
 
 def least_holding_grips(ladder: Sequence[tuple[float, Sequence[dict[str, Any]]]]) -> dict[int, tuple[float, float]]:
@@ -76,10 +78,11 @@ def annotate_least_grip(cells: Sequence[dict[str, Any]], trials: Sequence[Sequen
     docstring) on every cell measured against a ladder (`ladder_members`); ``trials[i]`` are cell i's
     trial records (`ks_cli.studies.regression.trial_record`: ``seed``, ``success``, ``grip_force_mean``)."""
     out = [dict(c) for c in cells]
-    for ladder, rungs in ladder_rungs(cells).items():
+    ladders = ladder_rungs(cells)
+    for ladder, rungs in ladders.items():
         least = least_holding_grips([(target, trials[i]) for target, i in rungs])
         seeds = {int(t["seed"]) for _, i in rungs for t in trials[i]}
-        for i in ladder_members(cells, ladder):
+        for i in ladder_members(cells, ladder, ladders):
             ratios = [float(t["grip_force_mean"]) / least[int(t["seed"])][1] for t in trials[i]
                       if t["success"] and int(t["seed"]) in least and least[int(t["seed"])][1] > 0.0]
             out[i]["least_grip_efficiency"] = round(sum(ratios) / len(ratios), 4) if ratios else None

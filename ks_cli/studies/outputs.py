@@ -45,7 +45,7 @@ def study_figure(png: Path, spec: Any, cells: list[dict[str, Any]]) -> Path:
     if not rungs:
         return plot_study(png, cells, title=f"{spec.name}: {spec.description}"[:120])
     columns = [(setting_label(cells[r[0][1]]) + f", prior {k[4]:g} N, {k[3]} seeds", [cells[i] for _, i in r],
-                [cells[i] for i in ladder_members(cells, k) if cells[i]["arm"] == "touch" and i not in {j for _, j in r}])
+                [cells[i] for i in ladder_members(cells, k, rungs) if cells[i]["arm"] == "touch" and i not in {j for _, j in r}])
                for k, r in rungs.items()]
     return plot_ladder(png, columns, title=f"{spec.name}: {spec.description}")   # wrapped, whole
 

@@ -72,6 +72,12 @@ def trial_report(cells: Sequence[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def setting_label(c: dict[str, Any]) -> str:
+    """``task`` or ``task, condition level``: a setting's name in a table or a figure."""
+    cond = c["condition"]
+    return c["task"] if cond == "nominal" else f"{c['task']}, {cond}" + ("" if c["severity"] is None else f" {c['severity']:g}")
+
+
 def squeeze_sweep(cells: Sequence[dict[str, Any]], winners: Sequence[dict[str, Any]]) -> str:
     """One row per task (and condition level): ``k/n`` (failures) and grip per squeeze, then the winner."""
     rows = []
@@ -87,8 +93,7 @@ def squeeze_sweep(cells: Sequence[dict[str, Any]], winners: Sequence[dict[str, A
             parts.append(f"{c['squeeze_mm']:g} mm: {c['successes']}/{c['n']}" + (f" ({fails})" if fails else "")
                          + ("" if grip is None else f", grip {grip[0]:.2f}-{grip[1]:.2f} N"))
         w = next((w for w in winners if (w["task"], w["condition"], w["severity"]) == (task, cond, sev)), None)
-        label = task if cond == "nominal" else f"{task}, {cond}" + ("" if sev is None else f" {sev:g}")
-        rows.append(f"| {label} | " + " | ".join(parts) + f" | {'-' if w is None else format(w['squeeze_mm'], 'g')} mm |")
+        rows.append(f"| {setting_label(cs[0])} | " + " | ".join(parts) + f" | {'-' if w is None else format(w['squeeze_mm'], 'g')} mm |")
     return "\n".join(rows)
 
 
@@ -110,19 +115,13 @@ def regulation_sweep(cells: Sequence[dict[str, Any]], winners: Sequence[dict[str
     return "\n".join(out)
 
 
-def setting_label(c: dict[str, Any]) -> str:
-    """``task`` or ``task, condition level``: a setting's name in a table or a figure."""
-    cond = c["condition"]
-    return c["task"] if cond == "nominal" else f"{c['task']}, {cond}" + ("" if c["severity"] is None else f" {c['severity']:g}")
-
-
 def least_grip(cells: Sequence[dict[str, Any]], winners: Sequence[dict[str, Any]]) -> str:
     """The least-grip ladder (`ks_cli.studies.least_grip`): one column per ladder (its setting, and its
     break-limit prior where a setting has several), one row per touch cell (the ladder's targets
     ascending, then the other touch cells), then the hindsight oracle; each entry ``k/n; efficiency
     against the least holding grip; the monitors' efficiency``."""
     ladders = ladder_rungs(cells)
-    members = {k: [cells[i] for i in ladder_members(cells, k) if cells[i]["arm"] == "touch"] for k in ladders}
+    members = {k: [cells[i] for i in ladder_members(cells, k, ladders) if cells[i]["arm"] == "touch"] for k in ladders}
     def row_of(c: dict[str, Any]) -> tuple[Any, ...]:
         ladder = c.get("regulation") == "band" and c["band_n"][0] == c["band_n"][1]
         return (0, c["band_n"][0], "") if ladder else (1, 0.0, c.get("regulation") or "", *c["band_n"])
