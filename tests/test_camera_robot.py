@@ -102,3 +102,26 @@ def test_strided_capture_casts_exactly_the_pixels_the_decimation_keeps():
         np.testing.assert_array_equal(oa.centroid, ob.centroid)
     with pytest.raises(ValueError):
         cam.capture_organised(data, stride=0)
+
+
+@pytest.mark.parametrize("scale", [1.0, 0.5, 1.5])
+def test_strided_rays_are_the_full_images_rays_and_the_corner_bounds_the_reach(scale):
+    """The camera builds only the rays it casts: at every stride they are the full image's rays,
+    unit rays and axis cosines of those pixels, bit for bit, and the smallest axis cosine (the
+    cast's cutoff) read at the four corners is the whole image's."""
+    from ks_cli.sim.camera import _ray_grid
+    from ks_cli.world.camera import pixel_rays
+
+    intr = Intrinsics() if scale == 1.0 else Intrinsics().scaled(scale)
+    full = pixel_rays(intr)
+    norm = np.linalg.norm(full, axis=1)
+    unit, cos = full / norm[:, None], 1.0 / norm
+    for stride in (1, 2, 3, 4):
+        rows, cols = np.arange(0, intr.height, stride), np.arange(0, intr.width, stride)
+        idx = (rows[:, None] * intr.width + cols[None, :]).ravel()
+        r, u, c = _ray_grid(intr, rows, cols)
+        np.testing.assert_array_equal(r, full[idx])
+        np.testing.assert_array_equal(u, unit[idx])
+        np.testing.assert_array_equal(c, cos[idx])
+    corners = _ray_grid(intr, np.array([0, intr.height - 1]), np.array([0, intr.width - 1]))[2]
+    assert corners.min() == cos.min()

@@ -10,10 +10,10 @@ from ks_cli.control.ik import largest_change, same_pose
 from ks_cli.sim.mechanics import BreakageMonitor
 from ks_cli.sim.monitors import _sane_state
 from ks_cli.sim.robot_handles import _clip_currents
-from ks_cli.sim.rows import as_rows, gather
+from ks_cli.sim.rows import as_rows
 
 
-def test_as_rows_slices_progressions_and_gather_copies() -> None:
+def test_as_rows_slices_progressions() -> None:
     assert as_rows(np.array([3, 4, 5, 6])) == slice(3, 7, 1)
     assert as_rows(np.array([28, 31, 34, 37, 40])) == slice(28, 41, 3)
     assert as_rows(np.array([9])) == slice(9, 10, 1)
@@ -22,10 +22,7 @@ def test_as_rows_slices_progressions_and_gather_copies() -> None:
         assert isinstance(as_rows(np.array(ids)), np.ndarray)
     values = np.arange(60.0).reshape(20, 3)
     for ids in ([3, 4, 5], [1, 4, 7, 10], [0, 2, 3]):
-        got = gather(values, as_rows(np.array(ids)))
-        np.testing.assert_array_equal(got, values[ids])
-        got[...] = -1.0   # a copy: the source is untouched
-        assert (values >= 0).all()
+        np.testing.assert_array_equal(values[as_rows(np.array(ids))], values[ids])
 
 
 def test_same_pose_and_largest_change_match_numpy() -> None:
@@ -57,9 +54,11 @@ def test_grasp_matrix_equals_its_block_definition() -> None:
 def test_current_clip_refuses_non_finite_and_equals_numpy() -> None:
     limit = np.array([0.5, 1.0, 2.0])
     cur = np.array([-3.0, 0.25, 7.0])
-    np.testing.assert_array_equal(_clip_currents(cur, limit), np.minimum(np.maximum(cur, -limit), limit))
+    out = np.full(3, np.nan)
+    assert _clip_currents(cur, limit, out)
+    np.testing.assert_array_equal(out, np.minimum(np.maximum(cur, -limit), limit))
     for bad in (np.nan, np.inf, -np.inf):
-        assert _clip_currents(np.array([0.0, bad, 0.0]), limit) is None
+        assert not _clip_currents(np.array([0.0, bad, 0.0]), limit, np.empty(3))
 
 
 @pytest.mark.parametrize("case, ok", [((np.zeros(4), np.zeros(3)), True), ((np.zeros(4), np.array([0.0, 1e4, -1e4])), True),

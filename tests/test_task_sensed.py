@@ -64,3 +64,35 @@ def test_controller_acts_on_the_perceived_world(egg_reference):
     law = policy.step_law
     assert law.prior.mass == cfg.object.mass and law.ctrl.regulator.mu == cfg.object.friction
     assert law.ctrl.prior.mass != pytest.approx(env.scene.object_spec.mass)
+
+
+def test_the_observation_is_the_encoders_and_forward_kinematics_of_this_step():
+    """`SimEnv.step`'s observation holds, in one new buffer per step, exactly what MuJoCo's state
+    holds at that step (encoders, encoder velocities, pad and palm site poses), and nothing of it
+    is shared with the next step's observation."""
+    cfg = load_task_config("egg")
+    hand = load_hand()
+    env = build_env(cfg, hand, EpisodeOptions(perception=False), Variation(), 0)
+    from ks_cli.control.arm_kinematics import PANDA_HOME
+    from ks_cli.sim.env import Command
+
+    theta = np.clip(hand.nominal, hand.lower, hand.upper)
+    env.reset(PANDA_HOME, theta, 0.05)
+    h, d = env.h, env.data
+    cmd = Command(PANDA_HOME + 0.05, theta, np.full(hand.n_joints, 0.2), phase="approach")
+    a = env.step(cmd)
+    want = {"arm_q": d.qpos[h.arm_qpos], "hand_q": d.qpos[h.hand_qpos], "hand_qdot": d.qvel[h.hand_dof],
+            "pad_pos": d.site_xpos[h.pad_sites], "pad_rot": d.site_xmat[h.pad_sites].reshape(-1, 3, 3),
+            "palm_pos": d.site_xpos[h.palm_site], "palm_rot": d.site_xmat[h.palm_site].reshape(3, 3)}
+    for k, v in want.items():
+        np.testing.assert_array_equal(getattr(a, k), v, err_msg=k)
+    assert a.t == d.time and a.pad_rot.shape == (5, 3, 3)
+    before = {k: getattr(a, k).copy() for k in want}
+    tactile_before = a.tactile.copy()
+    b = env.step(cmd)
+    for k in want:   # the next step wrote its own buffers: the earlier observation is unchanged
+        np.testing.assert_array_equal(getattr(a, k), before[k], err_msg=k)
+        assert not np.shares_memory(getattr(a, k), getattr(b, k))
+    np.testing.assert_array_equal(a.tactile, tactile_before)
+    assert not np.shares_memory(a.tactile, b.tactile)
+    assert not np.array_equal(a.arm_q, b.arm_q)   # the arm moved: a fresh reading, not a stale one

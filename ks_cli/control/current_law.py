@@ -104,27 +104,22 @@ class CurrentLaw:
         above ``contact_threshold``) when ``sensed_normal`` is given and any opposing pad touches,
         so that the opposing side balances the thumb; a pad that does not touch gets 0 N and
         closes on its soft position loop."""
-        n = len(self.grasp_idx)
-        if n == 0:
-            return np.zeros(0)
-        share = [True] * (n - 1)
-        if sensed_normal is not None and n > 1:
-            touching = [x > self.contact_threshold for x in np.asarray(sensed_normal, dtype=float)[1:].tolist()]
-            if any(touching):
-                share = touching
-        each = grip_target / max(sum(share), 1)
-        return np.array([grip_target] + [each if on else 0.0 for on in share], dtype=float)
+        out = np.empty(len(self.grasp_idx))
+        sensed = np.zeros(0) if sensed_normal is None else np.asarray(sensed_normal, dtype=float)
+        _desired_forces(float(grip_target), sensed, self.contact_threshold, out)
+        return out
 
     def force(self, f_desired: np.ndarray, sensed_normal: np.ndarray, theta_ref: np.ndarray, theta: np.ndarray,
               theta_dot: np.ndarray, dt: float) -> np.ndarray:
         """Currents (J,) (A): the network (or analytic) currents of the commanded pad forces on the
         grasping fingers' joints, the position loop on the others."""
-        sensed = np.asarray(sensed_normal, dtype=float)
-        f_des = np.asarray(f_desired, dtype=float)
-        self.force_error_ = f_des - sensed
-        f_cmd, self.correction, self.grip_correction = _commanded_forces(
-            f_des, sensed, self.grip_weights, self.grip_correction, self.ki * dt, self.contact_threshold)
-        th = np.minimum(np.maximum(np.asarray(theta, dtype=float), self.hand.lower), self.hand.upper)
+        n, J = len(self.grasp_idx), self.hand.n_joints
+        self.force_error_, self.correction, f_cmd, th = np.empty(n), np.empty(n), np.empty(n), np.empty(J)
+        feats = np.zeros(15 + J)   # calibration_features(readings, th)'s row: readings (5, 3) flat, then th
+        self.grip_correction = _force_inputs(
+            np.asarray(f_desired, dtype=float), np.asarray(sensed_normal, dtype=float), self.grip_weights,
+            self.grip_correction, self.ki * dt, self.contact_threshold, np.asarray(theta, dtype=float), self.hand.lower,
+            self.hand.upper, self.grasp_idx, self.force_error_, self.correction, f_cmd, th, feats)
         self.checked_ = self.network is None or self._n_force % self.check_every == 0
         self._n_force += 1
         if self.checked_:   # the fallback, or the check beside the network (module docstring)
@@ -134,9 +129,6 @@ class CurrentLaw:
             self.analytic_ = currents_from_forces(self.hand, th, readings_to_palm(self.hand, th, readings, frames=tips),
                                                   self.params, jacobian=jac)
         if self.network is not None:
-            feats = np.zeros(15 + th.size)   # calibration_features(readings, th)'s row: readings (5, 3) flat, then th
-            feats[3 * self.grasp_idx] = f_cmd
-            feats[15:] = th
             self.network_ = self.network_currents(feats)
             from_force = self.network_
         else:
@@ -146,6 +138,25 @@ class CurrentLaw:
         # from rolling around the object while the forces squeeze it
         return _force_currents(self.position(theta_ref, theta, theta_dot), from_force, self.force_joints,
                                self.impedance, self.params.current_limit)
+
+
+@njit(cache=True)
+def _desired_forces(grip_target: float, sensed: np.ndarray, threshold: float, out: np.ndarray) -> None:
+    """`CurrentLaw.desired_forces` into ``out`` (n,): ``sensed`` (n,) the sensed normal forces, or
+    empty (every opposing pad shares)."""
+    n = out.shape[0]
+    if n == 0:
+        return
+    touching = 0
+    if sensed.shape[0] and n > 1:
+        for i in range(1, n):
+            if sensed[i] > threshold:
+                touching += 1
+    shares = touching if touching else n - 1
+    each = grip_target / max(shares, 1)
+    out[0] = grip_target
+    for i in range(1, n):
+        out[i] = each if (touching == 0 or sensed[i] > threshold) else 0.0
 
 
 @njit(cache=True)
@@ -171,6 +182,35 @@ def _commanded_forces(f_des: np.ndarray, sensed: np.ndarray, w: np.ndarray, grip
             correction[i] = grip_correction * (f_des[i] / target)
         f_cmd[i] = max(f_des[i] + correction[i], 0.0)
     return f_cmd, correction, grip_correction
+
+
+@njit(cache=True)
+def _force_inputs(f_des: np.ndarray, sensed: np.ndarray, w: np.ndarray, grip_correction: float, ki_dt: float,
+                  threshold: float, theta: np.ndarray, lower: np.ndarray, upper: np.ndarray, grasp_idx: np.ndarray,
+                  force_error: np.ndarray, correction: np.ndarray, f_cmd: np.ndarray, th: np.ndarray,
+                  feats: np.ndarray) -> float:
+    """One `CurrentLaw.force` step's inputs, into the arrays given: the force error ``f_des - sensed``
+    (n,), the correction and the commanded forces (`_commanded_forces`), the joint angles clipped to
+    their limits (J,) and the network's feature row (zeros in, the commanded normal forces of the
+    grasping pads and ``th`` out; `ks_cli.control.motor.calibration_features`). Returns the new
+    grip-error integral (N)."""
+    for i in range(f_des.shape[0]):
+        force_error[i] = f_des[i] - sensed[i]
+    fc, corr, grip_correction = _commanded_forces(f_des, sensed, w, grip_correction, ki_dt, threshold)
+    for i in range(fc.shape[0]):
+        f_cmd[i] = fc[i]
+        correction[i] = corr[i]
+        feats[3 * grasp_idx[i]] = fc[i]
+    off = feats.shape[0] - th.shape[0]
+    for j in range(th.shape[0]):
+        v = theta[j]   # np.minimum(np.maximum(v, lower), upper), NaN kept
+        if v < lower[j]:
+            v = lower[j]
+        if v > upper[j]:
+            v = upper[j]
+        th[j] = v
+        feats[off + j] = v
+    return grip_correction
 
 
 @njit(cache=True)

@@ -28,7 +28,7 @@ from ks_cli.control.grasp import (
     squeeze_for_wrench,
     to_contact_frames,
 )
-from ks_cli.control.mapping import GraspMapping, posture
+from ks_cli.control.mapping import GraspMapping, joint_posture
 from ks_cli.control.slip import SlipConfig, SlipRegulator
 from ks_cli.errors import KsError
 
@@ -222,12 +222,17 @@ class SynergyController:
         self.mode = "track"
         self.tau = 0.0
         self.e_cmd = np.zeros(ref.k)
-        self.theta_cmd = posture(self.e_cmd, ref.E, ref.theta0, self.lower, self.upper)
+        self._E, self._theta0 = np.ascontiguousarray(ref.E, dtype=float), np.asarray(ref.theta0, dtype=float)
+        self.theta_cmd = self.posture(self.e_cmd)
         self.release_e: np.ndarray | None = None
         self.wrench_need_ = 0.0
         self.pour_force = 0.0
         self._release0: tuple[float, np.ndarray] | None = None
         self.release_u = 0.0
+
+    def posture(self, e: np.ndarray) -> np.ndarray:
+        """The joint angles (J,) of synergy coefficients ``e`` (k,) (`ks_cli.control.mapping.posture`)."""
+        return joint_posture(e, self._E, self._theta0, self.lower, self.upper)
 
     def squeeze_e(self, s: float) -> np.ndarray:
         return self.mapping.squeeze_direction * (s / max(self.mapping.aperture_rate, 1e-9))
@@ -309,7 +314,7 @@ class SynergyController:
             self.regulator.set_squeeze(self.s)
         e = e_base + self.squeeze_e(self.s) if mode in ("grip", "hold", "pour", "release", "fixed") else e_base
         self.e_cmd = e
-        self.theta_cmd = posture(e, self.ref.E, self.ref.theta0, self.lower, self.upper)
+        self.theta_cmd = self.posture(e)
         return self.theta_cmd
 
     def grip_force(self, contact: np.ndarray) -> float:

@@ -20,6 +20,8 @@ class ArmModel:
 
         self.model, self.h = model, handles
         self._dkin = mujoco.MjData(model)
+        # views of its buffers (fixed for its lifetime): one attribute read each instead of one per call
+        self._qpos, self._site_xpos, self._site_xmat = self._dkin.qpos, self._dkin.site_xpos, self._dkin.site_xmat
         self._jp = np.zeros((3, model.nv))
         self._jr = np.zeros((3, model.nv))
         self._n_arm = int(np.asarray(handles.arm_dof).size)
@@ -28,14 +30,14 @@ class ArmModel:
         """Palm position (3,), rotation (3, 3) (world) and its arm Jacobian (6, 7) ``[J_v; J_w]`` at ``q``."""
         import mujoco
 
-        dk = self._dkin
-        dk.qpos[self.h.rows.arm_qpos] = q
-        mujoco.mj_kinematics(self.model, dk)
-        mujoco.mj_comPos(self.model, dk)
+        dk, m = self._dkin, self.model
+        self._qpos[self.h.rows.arm_qpos] = q
+        mujoco.mj_kinematics(m, dk)
+        mujoco.mj_comPos(m, dk)
         site = self.h.palm_site
-        mujoco.mj_jacSite(self.model, dk, self._jp, self._jr, site)
+        mujoco.mj_jacSite(m, dk, self._jp, self._jr, site)
         cols = self.h.rows.arm_dof   # the arm's Jacobian columns (a slice where they can be)
         J = np.empty((6, self._n_arm))
         J[:3] = self._jp[:, cols]
         J[3:] = self._jr[:, cols]
-        return dk.site_xpos[site].copy(), dk.site_xmat[site].reshape(3, 3).copy(), J
+        return self._site_xpos[site].copy(), self._site_xmat[site].reshape(3, 3).copy(), J

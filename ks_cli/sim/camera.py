@@ -31,6 +31,14 @@ def _rt(R: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(np.asarray(R, dtype=float).T)
 
 
+def _ray_grid(intr: Intrinsics, rows: np.ndarray, cols: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The camera-frame rays (n, 3) of the pixels ``rows x cols`` (row-major; `pixel_rays`' entries
+    of those pixels), their unit rays (n, 3) and their axis cosines (n,)."""
+    rays = pixel_rays(intr, rows, cols)
+    norm = np.linalg.norm(rays, axis=1)
+    return rays, rays / norm[:, None], 1.0 / norm   # the cosine: the z-component of each unit ray
+
+
 @dataclass
 class _RaySet:
     """The pixels one `DepthCamera.render` casts: an (h, w) grid, their indices into the full
@@ -80,10 +88,10 @@ class DepthCamera:
         self.seed = seed
         self.geomgroup = np.asarray(geomgroup, dtype=np.uint8)
         self._rng = np.random.default_rng(seed)
-        self._rays_cam = pixel_rays(intrinsics)
-        norm = np.linalg.norm(self._rays_cam, axis=1)
-        self._unit_cam = self._rays_cam / norm[:, None]
-        self._cos_axis = 1.0 / norm  # z-component of each unit ray
+        # the rays' longest reach along the optical axis: 1 / the smallest axis cosine of the image, a
+        # corner's (the cosine falls monotonically away from the principal point, in floats too)
+        H, W = intrinsics.height, intrinsics.width
+        self._cos_min = float(_ray_grid(intrinsics, np.array([0, H - 1]), np.array([0, W - 1]))[2].min())
         self._raysets: dict[int, _RaySet] = {}
         self.threads = int(threads)
         self._copies: list = []   # MjData copies, one per extra thread (`_cast`)
@@ -100,14 +108,10 @@ class DepthCamera:
         rs = self._raysets.get(stride)
         if rs is None:
             H, W = self.intrinsics.height, self.intrinsics.width
-            if stride == 1:
-                idx, unit, cos, rays = None, self._unit_cam, self._cos_axis, self._rays_cam
-                h, w = H, W
-            else:
-                rows, cols = np.arange(0, H, stride), np.arange(0, W, stride)
-                h, w = rows.size, cols.size
-                idx = (rows[:, None] * W + cols[None, :]).ravel()
-                unit, cos, rays = self._unit_cam[idx], self._cos_axis[idx], self._rays_cam[idx]
+            rows, cols = np.arange(0, H, stride), np.arange(0, W, stride)
+            h, w = rows.size, cols.size
+            idx = None if stride == 1 else (rows[:, None] * W + cols[None, :]).ravel()
+            rays, unit, cos = _ray_grid(self.intrinsics, rows, cols)   # only the pixels cast
             n = h * w
             rs = _RaySet(h, w, idx, unit, cos, rays, np.zeros(n, dtype=np.int32), np.zeros(n),
                          np.zeros(3 * n))
@@ -125,7 +129,7 @@ class DepthCamera:
         rs = self._rays(stride)
         R, t = self.pose_world[:3, :3], self.pose_world[:3, 3]
         vec = np.ascontiguousarray((rs.unit @ _rt(R)).ravel())
-        cutoff = self.noise.max_range / float(self._cos_axis.min())
+        cutoff = self.noise.max_range / self._cos_min
         self._cast(data, np.ascontiguousarray(t, dtype=float), vec, cutoff, rs)
         hit = (rs.geomid >= 0) & (rs.dist >= 0)
         z = np.where(hit, rs.dist * rs.cos, 0.0)
@@ -216,7 +220,7 @@ class DepthCamera:
         depth, gid = self.render(data)
         d = depth.ravel()
         ok = d > 0
-        pts = self._rays_cam[ok] * d[ok, None]
+        pts = self._rays(1).rays[ok] * d[ok, None]
         R, t = self.pose_world[:3, :3], self.pose_world[:3, 3]
         return pts @ _rt(R) + t, gid.ravel()[ok]
 

@@ -31,7 +31,6 @@ import numpy as np
 
 from ks_cli.config import HandConfig
 from ks_cli.errors import KsError
-from ks_cli.sim.rows import gather
 from ks_cli.world.catalogue import ObjectSpec
 
 #: Failure kinds of an episode (``summary.failures`` counts them).
@@ -168,6 +167,7 @@ class SimEnv:
         from ks_cli.sim.mjcf import compile_mjcf
         from ks_cli.sim.robot_handles import RobotHandles
         from ks_cli.sim.robots import GENERATED, arm_limits, robot_hand_model, robot_parts
+        from ks_cli.sim.state_readout import StateReadout
         from ks_cli.sim.tabletop import TABLE_HEIGHT, Placement, build_world_xml
         from ks_cli.sim.tactile import TactileArray
         from ks_cli.transforms import yaw_quat_wxyz
@@ -199,6 +199,7 @@ class SimEnv:
         if mech is not None:
             mech.bind(self.model)
         self.h = RobotHandles(self.model, layout)
+        self.readout = StateReadout(self.data, self.h)
         self.obj_body = self.model.body(scene.object_name).id
         self.obj_geom = int(np.flatnonzero(np.asarray(self.model.geom_bodyid) == self.obj_body)[0])
         if scene.motor_gain is not None or scene.motor_friction is not None:
@@ -219,8 +220,10 @@ class SimEnv:
         self.hand_model = robot_hand_model(self.robot, hand, self.model, self.h)   # the controller's, of its hand
         self.steps = 0
         self.push_time = 0.0   # s the push on the held object was on (a scene with a disturbance)
-        self.physics_time = 0.0
-        self.physics_cpu = 0.0   # s of this thread's CPU in mj_step (a load-robust measure)
+        self.physics_time = 0.0   # s in the control steps' mj_step
+        self.physics_cpu = 0.0   # s of this thread's CPU in them (a load-robust measure)
+        self.settle_physics = 0.0   # s in the settling mj_step of `reset` (and its CPU s below)
+        self.settle_physics_cpu = 0.0
         self.step_time = 0.0   # s in step() but its depth frames: physics, sensing, monitors
         self.truth_at_reset: dict[str, Any] = {}
         from ks_cli.sim.monitors import Monitors
@@ -249,11 +252,15 @@ class SimEnv:
         self.h.set_hand_theta(d, hand_theta)
         mujoco.mj_forward(m, d)
         n = int(round(settle_time / self.params.timestep))
-        for _ in range(n):
-            mujoco.mj_step(m, d)
+        if n:
+            t0, c0 = time.perf_counter(), time.thread_time()
+            mujoco.mj_step(m, d, n)   # n steps in one call (the same steps as n calls)
+            self.settle_physics += time.perf_counter() - t0
+            self.settle_physics_cpu += time.thread_time() - c0
         self.monitors.check_state()
-        self._last_reading = self.tactile.update(float(d.time), self.sensors.pads(d)[0], self._pad_rot())
-        obs = self.observe()
+        state = self.readout.read()
+        self._last_reading = self.tactile.update(float(d.time), self.sensors.pads(d)[0], state.pad_rot)
+        obs = self._observation(state, self._last_reading.copy())
         if self.camera is not None:
             obs.cloud = self.frame()
         self.truth_at_reset = self.truth()   # the perception-error metrics compare against the layout
@@ -289,9 +296,9 @@ class SimEnv:
             self.monitors.check_contacts(phase, pads, self.sensors.pair_force(d))
         if d.time > self.params.max_duration:
             raise EpisodeFailure("timeout", f"episode exceeded max_duration {self.params.max_duration:g} s")
-        pad_rot = self._pad_rot()   # the sensors' frames and the observation's
-        self._last_reading = self.tactile.update(float(d.time), pads[0], pad_rot)
-        obs = self.observe(pad_rot)
+        state = self.readout.read()   # encoders and forward kinematics (the pads' frames: the sensors')
+        self._last_reading = self.tactile.update(float(d.time), pads[0], state.pad_rot)
+        obs = self._observation(state, self._last_reading)   # the sensor's new copy: this observation's alone
         self.step_time += time.perf_counter() - t_step
         if cmd.capture:
             if self.camera is None:
@@ -299,23 +306,15 @@ class SimEnv:
             obs.cloud = self.frame()   # last: its forward pass leaves the sensed quantities of this step alone
         return obs
 
-    def _pad_rot(self) -> np.ndarray:
-        """The pads' rotations (5, 3, 3) (pad -> world) at the current state (a copy)."""
-        return gather(self.data.site_xmat, self.h.rows.pad_sites).reshape(-1, 3, 3)
+    def observe(self) -> Observation:
+        """What the robot senses now (the sensors' held sample, the state read out now)."""
+        return self._observation(self.readout.read(), self._last_reading.copy())
 
-    def observe(self, pad_rot: np.ndarray | None = None) -> Observation:
-        """What the robot senses now; ``pad_rot`` the pads' rotations at this state (a copy) when
-        the caller has them."""
-        d, h, rows = self.data, self.h, self.h.rows
+    def _observation(self, st: Any, tactile: np.ndarray) -> Observation:
         mech = self.scene.mechanism
-        if pad_rot is None:
-            pad_rot = self._pad_rot()
-        return Observation(
-            t=float(d.time), arm_q=gather(d.qpos, rows.arm_qpos), hand_q=gather(d.qpos, rows.hand_qpos),
-            hand_qdot=gather(d.qvel, rows.hand_dof), tactile=self._last_reading.copy(),
-            pad_pos=gather(d.site_xpos, rows.pad_sites), pad_rot=pad_rot,
-            palm_pos=d.site_xpos[h.palm_site].copy(), palm_rot=d.site_xmat[h.palm_site].reshape(3, 3).copy(),
-            mechanism=mech.state() if mech is not None else {})
+        return Observation(t=float(self.data.time), arm_q=st.arm_q, hand_q=st.hand_q, hand_qdot=st.hand_qdot,
+                           tactile=tactile, pad_pos=st.pad_pos, pad_rot=st.pad_rot, palm_pos=st.palm_pos,
+                           palm_rot=st.palm_rot, mechanism=mech.state() if mech is not None else {})
 
     # ------------------------------------------------------------------ sensing and truth
     def frame(self) -> np.ndarray:

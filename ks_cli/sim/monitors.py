@@ -52,6 +52,7 @@ class Monitors:
         self.least_grip: list[float] = []    # N: the least grip that holds the true load, while held
         self._checks = 0
         self._v_prev: tuple[float, np.ndarray] | None = None
+        self._held_out: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None   # held_contact_state's outputs
         self.peak_force_hold = 0.0      # N, filtered pair force up to the release (grasp, hold, place)
         self.peak_force_release = 0.0   # N, from the release on (the object meets its receptacle)
 
@@ -98,22 +99,24 @@ class Monitors:
             return
         gi = self.grasp_pads
         og = env.obj_geom
+        n = gi.shape[0]
+        if self._held_out is None or self._held_out[0].shape[0] != n:
+            self._held_out = (np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3)))
+        true, normals, points = self._held_out
         # the true contact frames at the pads (the object's surface normal at each contact point), the
         # friction margins with the object's true friction, and how far the object moved in the palm
-        true, mg, moved, normals, points = held_contact_state(pads[0], pads[1], gi, d.geom_xpos[env.h.rows.pad_geoms], d.geom_xmat[og].reshape(3, 3),
-                                             d.geom_xpos[og], int(m.geom_type[og]), m.geom_size[og],
-                                             d.xpos[env.obj_body], spec.friction,
-                                             d.site_xmat[env.h.palm_site].reshape(3, 3), d.site_xpos[env.h.palm_site],
-                                             self.obj_in_palm)
-        finite = mg[np.isfinite(mg)]
-        if finite.size:
-            self.margins.append(float(finite.min()))
-        slipping = bool((mg < 0.0).any())                  # NaN (no contact) compares False
+        least_margin, slipping, moved = held_contact_state(
+            pads[0], pads[1], gi, d.geom_xpos[env.h.rows.pad_geoms], d.geom_xmat[og].reshape(3, 3), d.geom_xpos[og],
+            int(m.geom_type[og]), m.geom_size[og], d.xpos[env.obj_body], spec.friction,
+            d.site_xmat[env.h.palm_site].reshape(3, 3), d.site_xpos[env.h.palm_site], self.obj_in_palm,
+            true, normals, points)
+        if math.isfinite(least_margin):
+            self.margins.append(least_margin)
         if slipping and not self._slipping:
             self.slip_events += 1
             self.slip_onsets.append(float(d.time))
         self._slipping = slipping
-        self.held_forces.append(true[:, 0])
+        self.held_forces.append(true[:, 0].copy())
         self._checks += 1
         if self._checks % LEAST_GRIP_EVERY == 0:
             self.least_grip.append(self._least_grip(normals, points))
@@ -179,25 +182,32 @@ class Monitors:
 @njit(cache=True)
 def held_contact_state(force: np.ndarray, point: np.ndarray, gi: np.ndarray, pad_centres: np.ndarray,
                        R_obj: np.ndarray, c_obj: np.ndarray, gtype: int, size: np.ndarray, obj_pos: np.ndarray,
-                       mu: float, R_palm: np.ndarray, p_palm: np.ndarray, obj_in_palm: np.ndarray
-                       ) -> tuple[np.ndarray, np.ndarray, float, np.ndarray, np.ndarray]:
-    """The grasping pads' true contact forces in contact frames ``[F_n, |F_t|, 0]`` (n, 3) (the
-    object's surface normal at each contact point; a pad pressing on nothing at its centre), their
-    friction margins with the true friction (n,), and the distance (m) the object moved in the palm
-    frame from ``obj_in_palm``, and the contact normals and points (n, 3) used."""
+                       mu: float, R_palm: np.ndarray, p_palm: np.ndarray, obj_in_palm: np.ndarray, true: np.ndarray,
+                       normals: np.ndarray, points: np.ndarray) -> tuple[float, bool, float]:
+    """The grasping pads' true contact state, into ``true`` (n, 3): their forces in contact frames
+    ``[F_n, |F_t|, 0]`` (the object's surface normal at each contact point; a pad pressing on nothing
+    at its centre), ``normals`` and ``points`` (n, 3): the contact normals and points used. Returns
+    the least friction margin with the true friction among the pads in contact (NaN: none), whether
+    one slips (a margin below 0) and the distance (m) the object moved in the palm frame from
+    ``obj_in_palm``."""
     n = gi.shape[0]
     f = np.empty((n, 3))
-    pts = np.empty((n, 3))
     for k in range(n):
         i = gi[k]
         f[k] = force[i]
         pressed = force[i, 0] != 0.0 or force[i, 1] != 0.0 or force[i, 2] != 0.0
-        pts[k] = point[i] if pressed else pad_centres[i]
-    normals = normals_at(R_obj, c_obj, gtype, size, pts, obj_pos)
-    true = to_contact_frames(f, normals)
+        points[k] = point[i] if pressed else pad_centres[i]
+    normals[:] = normals_at(R_obj, c_obj, gtype, size, points, obj_pos)
+    true[:] = to_contact_frames(f, normals)
     margins = friction_margin(true, mu)
+    least, slipping = np.nan, False
+    for k in range(n):
+        mg = margins[k]
+        if math.isfinite(mg):
+            least = mg if math.isnan(least) else min(least, mg)
+        slipping = slipping or mg < 0.0   # NaN (no contact) compares False
     rel = R_palm.T @ (obj_pos - p_palm) - obj_in_palm
-    return true, margins, np.sqrt(rel[0] * rel[0] + rel[1] * rel[1] + rel[2] * rel[2]), normals, pts
+    return least, slipping, np.sqrt(rel[0] * rel[0] + rel[1] * rel[1] + rel[2] * rel[2])
 
 
 @njit(cache=True)

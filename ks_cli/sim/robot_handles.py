@@ -200,8 +200,8 @@ class RobotHandles:
         if self.hand_actuation != "current":
             raise KsError("the hand has position servos: build it with hand_actuation='current' to drive currents")
         cur = np.asarray(current, dtype=float)
-        applied = _clip_currents(cur, self.hand_current_max) if cur.shape == self.hand_act.shape else None
-        if applied is None:
+        applied = np.empty(self.hand_act.size)
+        if cur.shape != self.hand_act.shape or not _clip_currents(cur, self.hand_current_max, applied):
             raise ValueError(f"expected {self.hand_act.size} finite currents, got {cur.shape}")
         data.ctrl[self.rows.hand_act] = applied
         return applied
@@ -242,15 +242,14 @@ class RobotHandles:
 
 
 @njit(cache=True)
-def _clip_currents(current: np.ndarray, limit: np.ndarray) -> np.ndarray | None:
-    """``clip(current, -limit, limit)`` (J,), or None when a current is not finite."""
-    out = np.empty(current.shape[0])
+def _clip_currents(current: np.ndarray, limit: np.ndarray, out: np.ndarray) -> bool:
+    """``out = clip(current, -limit, limit)`` (J,); False (``out`` undefined) when a current is not finite."""
     for j in range(current.shape[0]):
         c = current[j]
         if not math.isfinite(c):
-            return None
+            return False
         out[j] = min(max(c, -limit[j]), limit[j])
-    return out
+    return True
 
 
 def compile_model(xml: str, extra: Any = None) -> tuple[Any, Any]:

@@ -69,21 +69,25 @@ def _push_and_pick(tbuf: np.ndarray, vbuf: np.ndarray, head: int, count: int, t:
 
 
 @njit(cache=True)
-def _advance(tbuf: np.ndarray, vbuf: np.ndarray, head: int, count: int, t: float, forces_world: np.ndarray,
-             pad_rot: np.ndarray, target: float) -> tuple[int, int, int]:
-    """`_push_and_pick` of the true readings ``world_to_pad(forces_world, pad_rot)`` at ``t``."""
-    return _push_and_pick(tbuf, vbuf, head, count, t, world_to_pad(forces_world, pad_rot), target)
-
-
-@njit(cache=True)
-def _sample(value: np.ndarray, noise: np.ndarray, add_noise: bool, limit: float) -> np.ndarray:
-    """A new sample (P, 3): ``clip(value + noise, -limit, limit)`` (``value`` alone without noise)."""
-    out = np.empty_like(value)
+def _sample(value: np.ndarray, noise: np.ndarray, add_noise: bool, limit: float, out: np.ndarray) -> None:
+    """A new sample into ``out`` (P, 3): ``clip(value + noise, -limit, limit)`` (``value`` alone without noise)."""
     for p in range(value.shape[0]):
         for c in range(value.shape[1]):
             v = value[p, c] + noise[p, c] if add_noise else value[p, c]
             out[p, c] = min(max(v, -limit), limit)
-    return out
+
+
+@njit(cache=True)
+def _tick(tbuf: np.ndarray, vbuf: np.ndarray, head: int, count: int, t: float, forces_world: np.ndarray,
+          pad_rot: np.ndarray, target: float, due: bool, noise: np.ndarray, add_noise: bool, limit: float,
+          out: np.ndarray) -> tuple[int, int]:
+    """One `TactileArray.update`: push the true readings ``world_to_pad(forces_world, pad_rot)`` at
+    ``t`` into the ring and, when a sample is ``due``, `_sample` the newest entry at least the latency
+    old (``target``) into ``out``. Returns the ring's new ``(head, count)``."""
+    head, count, pick = _push_and_pick(tbuf, vbuf, head, count, t, world_to_pad(forces_world, pad_rot), target)
+    if due:
+        _sample(vbuf[pick], noise, add_noise, limit, out)
+    return head, count
 
 
 def true_readings(sensors: Any, data: Any, pad_geoms: np.ndarray) -> np.ndarray:
@@ -161,13 +165,15 @@ class TactileArray:
         reading : array, shape (P, 3)
             The sample held now (a copy), N.
         """
+        due = t + 1e-12 >= self._next
+        noisy = self.noise_std_n > 0
+        noise = self._noise(self.reading.shape) if due and noisy else self.reading   # (unread without noise)
+        out = np.empty_like(self.reading) if due else self.reading
         # the newest buffered reading at least latency_s old (else the oldest)
-        self._head, self._count, pick = _advance(self._tbuf, self._vbuf, self._head, self._count, t, forces_world,
-                                                 pad_rot, t - self.latency_s + 1e-12)
-        if t + 1e-12 >= self._next:
-            value = self._vbuf[pick]
-            noisy = self.noise_std_n > 0
-            self.reading = _sample(value, self._noise(value.shape) if noisy else value, noisy, self.range_n)
+        self._head, self._count = _tick(self._tbuf, self._vbuf, self._head, self._count, t, forces_world, pad_rot,
+                                        t - self.latency_s + 1e-12, due, noise, noisy, self.range_n, out)
+        if due:
+            self.reading = out
             self.sample_time = t
             period = 1.0 / self.rate_hz
             self._next = self._next + period if math.isfinite(self._next) and self._next + period > t else t + period

@@ -18,15 +18,14 @@ Everything it uses is sensed (the observation) or its own (the commanded posture
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from ks_cli.config import HandConfig
 from ks_cli.control.grasp import friction_margin, grip_weights
 from ks_cli.control.ik import largest_change, same_pose, tracking_step
-from ks_cli.control.mapping import FINGER_ORDER, posture
+from ks_cli.control.mapping import FINGER_ORDER
 from ks_cli.control.synergy import (
     ObjectPrior,
     SynergyController,
@@ -42,11 +41,11 @@ from ks_cli.tasks.task_config import TaskConfig
 IK_SETTLED = 1e-6   # rad: a DLS step that moves no joint by more than this has converged
 
 
-@dataclass(frozen=True)
-class Target:
+class Target(NamedTuple):
     """What a segment asks of one control step: the phase, the palm pose (world), the synergy
     reference's normalised time (None: unchanged), whether the object must be held, the commanded
-    Cartesian acceleration (m/s^2, for the wrench need) and whether to capture a depth frame."""
+    Cartesian acceleration (m/s^2, for the wrench need) and whether to capture a depth frame
+    (immutable; a tuple, built every step at a fifth of a frozen dataclass's cost)."""
 
     phase: str
     p: np.ndarray
@@ -186,7 +185,7 @@ class ControlStep:
             self.current_cmd = current
         self._steps += 1
         self.time += time.perf_counter() - t_c
-        return Command(self.q_cmd.copy(), theta, current, phase=tg.phase, capture=tg.capture)
+        return Command(self.q_cmd, theta, current, phase=tg.phase, capture=tg.capture)   # arrays never written in place
 
     def _currents(self, theta: np.ndarray, obs: Observation) -> np.ndarray:
         law, ctrl = self.current_law, self.ctrl
@@ -205,8 +204,7 @@ class ControlStep:
             # force loop took over, so that the soft position loop does not hold the fingers where they
             # first touched: an object that rolls or relaxes in the pinch is followed, not let go
             s_ref = ctrl.s if self._s_onset is None else self._s_onset
-            surface = posture(ctrl.e_cmd - ctrl.squeeze_e(s_ref), self.ref.E, self.ref.theta0, self.hand.lower,
-                              self.hand.upper)
+            surface = ctrl.posture(ctrl.e_cmd - ctrl.squeeze_e(s_ref))
             # the soft position loop holds the posture the encoders read when the force loop took
             # over (plus the reference's later changes, e.g. the manipulation via-point), not the
             # planned surface posture: a perceived size off by a millimetre would otherwise hide a

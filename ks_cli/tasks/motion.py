@@ -8,6 +8,7 @@ line while the hand turns about it.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,17 +23,22 @@ MIN_JERK_EPS = 1e-9
 
 @njit(cache=True)
 def palm_path_at(p0: np.ndarray, q0: np.ndarray, p1: np.ndarray, q1: np.ndarray, duration: float,
-                 offset: np.ndarray, held: bool, t: float) -> tuple[np.ndarray, np.ndarray, float]:
-    """The palm pose ``(p (3,), R (3, 3))`` at time ``t`` of the path and its progress ``u = t / duration``
-    (module docstring; ``offset``: the held object's centre in the palm frame, used when ``held``)."""
-    u = t / max(duration, MIN_JERK_EPS)
+                 offset: np.ndarray, held: bool, t: float) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+    """The palm pose ``(p (3,), R (3, 3))`` at time ``t`` of the path, its progress ``u = t / duration``
+    and the commanded Cartesian acceleration (3,) (m/s^2) of the line (module docstring; ``offset``: the
+    held object's centre in the palm frame, used when ``held``)."""
+    T_ = max(duration, MIN_JERK_EPS)
+    u = t / T_
     s = min_jerk(u)
     R = quat_to_matrix(slerp_quat(q0, q1, s))
+    uc = min(max(u, 0.0), 1.0)
+    sdd = (60 * uc - 180 * uc * uc + 120 * math.pow(uc, 3.0)) / (T_ * T_)   # s''(t) of the min-jerk profile
+    accel = sdd * (p1 - p0)
     if not held:
-        return p0 + s * (p1 - p0), R, u
+        return p0 + s * (p1 - p0), R, u, accel
     c0 = p0 + quat_to_matrix(q0) @ offset
     c1 = p1 + quat_to_matrix(q1) @ offset
-    return c0 + s * (c1 - c0) - R @ offset, R, u
+    return c0 + s * (c1 - c0) - R @ offset, R, u, accel
 
 
 @dataclass
@@ -51,15 +57,8 @@ class PalmPath:
 
     def __post_init__(self) -> None:
         self._off = np.zeros(3) if self.offset is None else np.asarray(self.offset, dtype=float)
-        self._line = self.p1 - self.p0
 
-    def at(self, t: float) -> tuple[np.ndarray, np.ndarray, float]:
+    def at(self, t: float) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+        """``(p, R, u, accel)`` at ``t`` (`palm_path_at`)."""
         return palm_path_at(self.p0, self.q0, self.p1, self.q1, float(self.duration), self._off,
                             self.offset is not None, float(t))
-
-    def accel(self, t: float) -> np.ndarray:
-        """Commanded Cartesian acceleration (m/s^2)."""
-        T_ = max(self.duration, MIN_JERK_EPS)
-        u = min(max(t / T_, 0.0), 1.0)
-        sdd = (60 * u - 180 * u * u + 120 * u ** 3) / (T_ * T_)
-        return sdd * self._line

@@ -183,9 +183,9 @@ class SynergyPolicy:
         yield None   # primed
         while True:
             t = obs.t - t0
-            p, R, u = path.at(t)
+            p, R, u, accel = path.at(t)
             ta = None if seg.tau is None else seg.tau[0] + min(u, 1.0) * (seg.tau[1] - seg.tau[0])
-            obs = yield Target(seg.phase, p, R, ta, seg.held, path.accel(t))
+            obs = yield Target(seg.phase, p, R, ta, seg.held, accel)
             if u >= 1.0 and t >= seg.duration + 0.1:
                 return
 

@@ -210,13 +210,14 @@ def run_episode(cfg: TaskConfig, hand: HandConfig, ref: SynergyReference, classi
     # environment's sensing and monitors, and the rest (build, log, loop)
     sensing = env.step_time - env.physics_time
     timing = {"perception": t_per, "controller": policy.step_law.time,
-              "policy": policy.act_time - policy.step_law.time - policy.perception_time, "physics": env.physics_time,
+              "policy": policy.act_time - policy.step_law.time - policy.perception_time,
+              "physics": env.physics_time + env.settle_physics,
               "sensing": sensing, "steps": float(env.steps)}
     timing["other"] = wall - sum(timing[k] for k in ("perception", "controller", "policy", "physics", "sensing"))
     # CPU seconds (robust to a loaded machine): the whole process (every thread: the camera casts in
     # two) and this thread's in mj_step
     timing["cpu"] = time.process_time() - c_proc
-    timing["physics_cpu"] = env.physics_cpu
+    timing["physics_cpu"] = env.physics_cpu + env.settle_physics_cpu
     return EpisodeResult(success=bool(out.success), reason=out.reason, failure=out.failure, metrics=m,
                          series=log.arrays(), perception=per_info, wall_time=wall, sim_time=sim_t, timing=timing)
 

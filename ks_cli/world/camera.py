@@ -93,9 +93,12 @@ def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
     return T
 
 
-def pixel_rays(intr: Intrinsics) -> np.ndarray:
-    """Unnormalised ray directions (H*W, 3) ``((u - cx) / fx, (v - cy) / fy, 1)`` in row-major order."""
-    u, v = np.meshgrid(np.arange(intr.width, dtype=float), np.arange(intr.height, dtype=float))
+def pixel_rays(intr: Intrinsics, rows: np.ndarray | None = None, cols: np.ndarray | None = None) -> np.ndarray:
+    """Unnormalised ray directions (H*W, 3) ``((u - cx) / fx, (v - cy) / fy, 1)`` in row-major order
+    (``rows`` / ``cols``: only those pixel rows and columns, (len(rows) * len(cols), 3))."""
+    r = np.arange(intr.height) if rows is None else rows
+    c = np.arange(intr.width) if cols is None else cols
+    v, u = np.meshgrid(np.asarray(r, dtype=float), np.asarray(c, dtype=float), indexing="ij")
     return np.stack([(u.ravel() - intr.cx) / intr.fx, (v.ravel() - intr.cy) / intr.fy,
                      np.ones(u.size)], axis=1)
 
