@@ -123,3 +123,19 @@ def test_desired_forces_share_of_the_touching_pads_is_exact():
     f = law.desired_forces(1.0, np.full(4, 0.5), np.array([0.9, 0.3, 0.0, 0.4]))
     assert f.dtype == np.float64 and f.tolist() == [1.0, 0.5, 0.0, 0.5]
     assert law.desired_forces(0.9, np.full(4, 0.5)).tolist() == [0.9, 0.9 / 3, 0.9 / 3, 0.9 / 3]
+
+
+def test_force_inputs_of_the_wrong_shape_are_refused():
+    """The compiled step reads its inputs without bounds checks: arrays of the wrong length are
+    refused before it, never read past their end."""
+    hand = load_hand()
+    law = CurrentLaw(hand, motor_params(hand), np.array([0, 1, 2]), kp=2.0, kv=0.02)
+    th = np.clip(hand.nominal, hand.lower, hand.upper)
+    zero = np.zeros(hand.n_joints)
+    with pytest.raises(ValueError, match="3 sensed normal forces"):
+        law.desired_forces(1.0, np.full(3, 0.5), np.array([1.0, 1.0]))
+    bad = ((np.ones(2), np.ones(3), th), (np.ones(3), np.ones(4), th), (np.ones(3), np.ones(3), th[:-1]))
+    for f_des, sensed, theta in bad:
+        with pytest.raises(ValueError, match="expected 3 desired"):
+            law.force(f_des, sensed, th, theta, zero, 0.002)
+    assert law.force(np.ones(3), np.ones(3), th, th, zero, 0.002).shape == (hand.n_joints,)

@@ -104,8 +104,11 @@ class CurrentLaw:
         above ``contact_threshold``) when ``sensed_normal`` is given and any opposing pad touches,
         so that the opposing side balances the thumb; a pad that does not touch gets 0 N and
         closes on its soft position loop."""
-        out = np.empty(len(self.grasp_idx))
+        n = len(self.grasp_idx)
         sensed = np.zeros(0) if sensed_normal is None else np.asarray(sensed_normal, dtype=float)
+        if sensed_normal is not None and sensed.shape != (n,):
+            raise ValueError(f"expected {n} sensed normal forces, got shape {sensed.shape}")
+        out = np.empty(n)
         _desired_forces(float(grip_target), sensed, self.contact_threshold, out)
         return out
 
@@ -114,12 +117,16 @@ class CurrentLaw:
         """Currents (J,) (A): the network (or analytic) currents of the commanded pad forces on the
         grasping fingers' joints, the position loop on the others."""
         n, J = len(self.grasp_idx), self.hand.n_joints
+        f_des, sensed = np.asarray(f_desired, dtype=float), np.asarray(sensed_normal, dtype=float)
+        theta_in = np.asarray(theta, dtype=float)
+        if f_des.shape != (n,) or sensed.shape != (n,) or theta_in.shape != (J,):
+            raise ValueError(f"expected {n} desired and {n} sensed forces and {J} joint angles, got shapes "
+                             f"{f_des.shape}, {sensed.shape} and {theta_in.shape}")
         self.force_error_, self.correction, f_cmd, th = np.empty(n), np.empty(n), np.empty(n), np.empty(J)
         feats = np.zeros(15 + J)   # calibration_features(readings, th)'s row: readings (5, 3) flat, then th
         self.grip_correction = _force_inputs(
-            np.asarray(f_desired, dtype=float), np.asarray(sensed_normal, dtype=float), self.grip_weights,
-            self.grip_correction, self.ki * dt, self.contact_threshold, np.asarray(theta, dtype=float), self.hand.lower,
-            self.hand.upper, self.grasp_idx, self.force_error_, self.correction, f_cmd, th, feats)
+            f_des, sensed, self.grip_weights, self.grip_correction, self.ki * dt, self.contact_threshold, theta_in,
+            self.hand.lower, self.hand.upper, self.grasp_idx, self.force_error_, self.correction, f_cmd, th, feats)
         self.checked_ = self.network is None or self._n_force % self.check_every == 0
         self._n_force += 1
         if self.checked_:   # the fallback, or the check beside the network (module docstring)

@@ -96,7 +96,8 @@ class GraspMapping:
 
 
 @njit(cache=True)
-def joint_posture(e: np.ndarray, E: np.ndarray, theta0: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+def joint_posture(e: np.ndarray, E: np.ndarray, theta0: np.ndarray, lower: np.ndarray,
+                  upper: np.ndarray) -> np.ndarray:
     """`posture` of float arrays, ``E`` C-contiguous (the control step's call, without the conversions)."""
     J, k = E.shape
     out = np.empty(J)
@@ -110,8 +111,9 @@ def joint_posture(e: np.ndarray, E: np.ndarray, theta0: np.ndarray, lower: np.nd
 
 def posture(e: np.ndarray, E: np.ndarray, theta0: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
     """Joint angles ``clip(theta_0 + E e, lower, upper)`` (rad), shape (J,) (Eq. 1 back to the joints)."""
-    return joint_posture(np.asarray(e, dtype=float), np.ascontiguousarray(E, dtype=float), np.asarray(theta0, dtype=float),
-                    np.asarray(lower, dtype=float), np.asarray(upper, dtype=float))
+    return joint_posture(np.asarray(e, dtype=float), np.ascontiguousarray(E, dtype=float),
+                         np.asarray(theta0, dtype=float), np.asarray(lower, dtype=float),
+                         np.asarray(upper, dtype=float))
 
 
 def _finger_index(fingers: tuple[str, ...]) -> tuple[int, list[int]]:

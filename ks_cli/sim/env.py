@@ -31,6 +31,7 @@ import numpy as np
 
 from ks_cli.config import HandConfig
 from ks_cli.errors import KsError
+from ks_cli.sim.state_readout import SensedState, StateReadout
 from ks_cli.world.catalogue import ObjectSpec
 
 #: Failure kinds of an episode (``summary.failures`` counts them).
@@ -167,7 +168,6 @@ class SimEnv:
         from ks_cli.sim.mjcf import compile_mjcf
         from ks_cli.sim.robot_handles import RobotHandles
         from ks_cli.sim.robots import GENERATED, arm_limits, robot_hand_model, robot_parts
-        from ks_cli.sim.state_readout import StateReadout
         from ks_cli.sim.tabletop import TABLE_HEIGHT, Placement, build_world_xml
         from ks_cli.sim.tactile import TactileArray
         from ks_cli.transforms import yaw_quat_wxyz
@@ -310,7 +310,7 @@ class SimEnv:
         """What the robot senses now (the sensors' held sample, the state read out now)."""
         return self._observation(self.readout.read(), self._last_reading.copy())
 
-    def _observation(self, st: Any, tactile: np.ndarray) -> Observation:
+    def _observation(self, st: SensedState, tactile: np.ndarray) -> Observation:
         mech = self.scene.mechanism
         return Observation(t=float(self.data.time), arm_q=st.arm_q, hand_q=st.hand_q, hand_qdot=st.hand_qdot,
                            tactile=tactile, pad_pos=st.pad_pos, pad_rot=st.pad_rot, palm_pos=st.palm_pos,
