@@ -99,3 +99,37 @@ def test_balancing_forces_is_numpys_pinv_bit_for_bit() -> None:
         expected = (np.linalg.pinv(G, rcond=1e-6) @ w).reshape(-1, 3)
         np.testing.assert_array_equal(balancing_forces(G, w), expected)
     assert balancing_forces(grasp_matrix(np.zeros((0, 3)), np.zeros(3)), np.ones(6)).shape == (0, 3)
+
+
+def test_held_contact_summary_equals_the_numpy_reductions() -> None:
+    """`held_contact_state`'s least margin and slip flag are the numpy reductions of the margins it
+    computes (the finite minimum; any below 0, NaN never), its arrays the contact frames, normals and
+    points of the per-pad steps, and a pad that presses on nothing is taken at its centre."""
+    from ks_cli.control.grasp import friction_margin, to_contact_frames
+    from ks_cli.sim.monitors import held_contact_state
+    from ks_cli.sim.surface_normals import normals_at
+
+    rng = np.random.default_rng(3)
+    gi = np.array([0, 1, 2])
+    R_obj, c_obj, size = np.eye(3), np.zeros(3), np.array([0.02, 0.02, 0.025])
+    for case in range(30):
+        force = rng.normal(size=(5, 3)) * [1.0, 1.0, 3.0]
+        if case % 3 == 0:
+            force[rng.integers(0, 3)] = 0.0   # a pad pressing on nothing
+        point = rng.normal(size=(5, 3)) * 0.02
+        centres = rng.normal(size=(5, 3)) * 0.02
+        mu = float(rng.uniform(0.1, 1.0))
+        out = [np.full((3, 3), np.nan) for _ in range(3)]
+        least, slipping, moved = held_contact_state(force, point, gi, centres, R_obj, c_obj, 4, size, c_obj, mu,
+                                                    np.eye(3), np.zeros(3), np.zeros(3), *out)
+        pressed = np.any(force[gi] != 0.0, axis=1)
+        pts = np.where(pressed[:, None], point[gi], centres[gi])
+        normals = normals_at(R_obj, c_obj, 4, size, pts, c_obj)
+        true = to_contact_frames(force[gi], normals)
+        mg = friction_margin(true, mu)
+        np.testing.assert_array_equal(out[0], true)
+        np.testing.assert_array_equal(out[1], normals)
+        np.testing.assert_array_equal(out[2], pts)
+        finite = mg[np.isfinite(mg)]
+        assert (np.isnan(least) and finite.size == 0) or least == finite.min()
+        assert slipping == bool((mg < 0.0).any()) and moved == 0.0
