@@ -40,15 +40,25 @@ def ladder_of(cell: dict[str, Any]) -> Setting:
     return (*setting_of(cell), cell.get("force_limit_n"))
 
 
+def is_rung(cell: dict[str, Any]) -> bool:
+    """Whether a cell is a rung of a ladder: the band regulator at a constant target (a point band)."""
+    band = cell.get("band_n")
+    return cell["arm"] == "touch" and cell.get("regulation") == "band" and band is not None and band[0] == band[1]
+
+
 def ladder_rungs(cells: Sequence[dict[str, Any]]) -> dict[Setting, list[tuple[float, int]]]:
-    """Per ladder (`ladder_of`) with two or more point bands of the band regulator: ``(target N, cell
-    index)``, the targets ascending."""
+    """Per ladder (`ladder_of`) with two or more rungs (`is_rung`): ``(target N, cell index)``, the
+    targets ascending."""
     out: dict[Setting, list[tuple[float, int]]] = {}
     for i, c in enumerate(cells):
-        band = c.get("band_n")
-        if c["arm"] == "touch" and c.get("regulation") == "band" and band is not None and band[0] == band[1]:
-            out.setdefault(ladder_of(c), []).append((float(band[0]), i))
+        if is_rung(c):
+            out.setdefault(ladder_of(c), []).append((float(c["band_n"][0]), i))
     return {s: sorted(r) for s, r in out.items() if len(r) >= 2}
+
+
+def shares_setting(ladder: Setting, rungs: dict[Setting, list[tuple[float, int]]]) -> bool:
+    """Whether ``ladder``'s setting has other ladders in ``rungs`` (other break-limit priors)."""
+    return sum(1 for k in rungs if k[:4] == ladder[:4]) > 1
 
 
 def ladder_members(cells: Sequence[dict[str, Any]], ladder: Setting,
@@ -56,7 +66,7 @@ def ladder_members(cells: Sequence[dict[str, Any]], ladder: Setting,
     """The cells measured against ``ladder`` (of ``rungs``, `ladder_rungs` of ``cells``): its setting's
     touch cells of the same prior, and the setting's fixed-grip cells when the setting has this one
     ladder only."""
-    alone = sum(1 for k in rungs if k[:4] == ladder[:4]) == 1
+    alone = not shares_setting(ladder, rungs)
     return [i for i, c in enumerate(cells) if setting_of(c) == ladder[:4] and (
         ladder_of(c) == ladder if c["arm"] == "touch" else alone)]
 
@@ -91,4 +101,5 @@ def annotate_least_grip(cells: Sequence[dict[str, Any]], trials: Sequence[Sequen
     return out
 
 
-__all__ = ["annotate_least_grip", "ladder_members", "ladder_of", "ladder_rungs", "least_holding_grips", "setting_of"]
+__all__ = ["annotate_least_grip", "is_rung", "ladder_members", "ladder_of", "ladder_rungs", "least_holding_grips",
+           "setting_of", "shares_setting"]

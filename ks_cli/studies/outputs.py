@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from ks_cli.errors import KsError
-from ks_cli.studies.least_grip import ladder_members, ladder_rungs
+from ks_cli.studies.least_grip import is_rung, ladder_members, ladder_rungs
 from ks_cli.studies.runner import StudyResult, write_result
 from ks_cli.studies.tables import TABLES, markers, setting_label, update_docs
 
@@ -44,9 +44,12 @@ def study_figure(png: Path, spec: Any, cells: list[dict[str, Any]]) -> Path:
     rungs = ladder_rungs(cells)
     if not rungs:
         return plot_study(png, cells, title=f"{spec.name}: {spec.description}"[:120])
+    def others(k: tuple[Any, ...]) -> list[dict[str, Any]]:   # the ladder's touch cells that are not its rungs
+        members = (cells[i] for i in ladder_members(cells, k, rungs))
+        return [c for c in members if c["arm"] == "touch" and not is_rung(c)]
+
     columns = [(setting_label(cells[r[0][1]]) + f", prior {k[4]:g} N, {k[3]} seeds", [cells[i] for _, i in r],
-                [cells[i] for i in ladder_members(cells, k, rungs) if cells[i]["arm"] == "touch" and i not in {j for _, j in r}])
-               for k, r in rungs.items()]
+                others(k)) for k, r in rungs.items()]
     return plot_ladder(png, columns, title=f"{spec.name}: {spec.description}")   # wrapped, whole
 
 

@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from ks_cli.errors import KsError
-from ks_cli.studies.least_grip import ladder_members, ladder_rungs
+from ks_cli.studies.least_grip import is_rung, ladder_members, ladder_rungs, shares_setting
 
 #: The paper's grip force while held (N, Figs. 6e and 7e), printed beside the tables.
 PAPER_GRIP_FORCE = {"egg": (2.38, 3.16), "ketchup": (2.38, 4.26)}
@@ -123,14 +123,12 @@ def least_grip(cells: Sequence[dict[str, Any]], winners: Sequence[dict[str, Any]
     ladders = ladder_rungs(cells)
     members = {k: [cells[i] for i in ladder_members(cells, k, ladders) if cells[i]["arm"] == "touch"] for k in ladders}
     def row_of(c: dict[str, Any]) -> tuple[Any, ...]:
-        ladder = c.get("regulation") == "band" and c["band_n"][0] == c["band_n"][1]
-        return (0, c["band_n"][0], "") if ladder else (1, 0.0, c.get("regulation") or "", *c["band_n"])
+        return (0, c["band_n"][0], "") if is_rung(c) else (1, 0.0, c.get("regulation") or "", *c["band_n"])
     rows = sorted({row_of(c) for cs in members.values() for c in cs})
     def num(v: Any) -> str:
         return "-" if v is None else f"{v:.2f}"
     def head(k: tuple[Any, ...]) -> str:
-        shared = sum(1 for j in ladders if j[:4] == k[:4]) > 1
-        return setting_label(cells[ladders[k][0][1]]) + (f", prior {k[4]:g} N" if shared else "")
+        return setting_label(cells[ladders[k][0][1]]) + (f", prior {k[4]:g} N" if shares_setting(k, ladders) else "")
     lines = ["| touch: held; against the least holding grip; the monitors' efficiency | "
              + " | ".join(head(k) for k in ladders) + " |", "|---|" + "---|" * len(ladders)]
     for r in rows:
