@@ -143,7 +143,7 @@ def test_force_inputs_of_the_wrong_shape_are_refused():
 
 def test_force_step_inputs_equal_their_numpy_reference():
     """`_force_inputs` (one compiled call) against the numpy steps it replaces: the force error, the
-    commanded forces and their correction, the joints clipped with ``np.minimum(np.maximum(...))``
+    commanded forces (in the feature row) and their correction, the joints clipped with ``np.minimum(np.maximum(...))``
     and the network's row ``calibration_features`` of the commanded normal forces on the grasping pads."""
     from ks_cli.control.current_law import _commanded_forces, _force_inputs
 
@@ -156,7 +156,7 @@ def test_force_step_inputs_equal_their_numpy_reference():
         f_des, sensed = rng.uniform(0.0, 2.0, 3), rng.uniform(0.0, 2.0, 3)
         theta = rng.uniform(hand.lower - 0.3, hand.upper + 0.3)   # some outside the limits
         corr0 = float(rng.uniform(-1.0, 1.0))
-        out = [np.full(3, np.nan), np.full(3, np.nan), np.full(3, np.nan), np.full(J, np.nan)]
+        out = [np.full(3, np.nan), np.full(3, np.nan), np.full(J, np.nan)]
         feats = np.zeros(15 + J)
         g = _force_inputs(f_des, sensed, w, corr0, 0.004, 0.15, theta, hand.lower, hand.upper, idx, *out, feats)
         f_cmd, correction, g_ref = _commanded_forces(f_des, sensed, w, corr0, 0.004, 0.15)
@@ -165,7 +165,7 @@ def test_force_step_inputs_equal_their_numpy_reference():
         readings[idx, 0] = f_cmd
         np.testing.assert_array_equal(out[0], f_des - sensed)
         np.testing.assert_array_equal(out[1], correction)
-        np.testing.assert_array_equal(out[2], f_cmd)
-        np.testing.assert_array_equal(out[3], th)
+        np.testing.assert_array_equal(feats[3 * idx], f_cmd)
+        np.testing.assert_array_equal(out[2], th)
         np.testing.assert_array_equal(feats, calibration_features(readings[None], th[None])[0])
         assert g == g_ref

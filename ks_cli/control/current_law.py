@@ -122,16 +122,15 @@ class CurrentLaw:
         if f_des.shape != (n,) or sensed.shape != (n,) or theta_in.shape != (J,):
             raise ValueError(f"expected {n} desired and {n} sensed forces and {J} joint angles, got shapes "
                              f"{f_des.shape}, {sensed.shape} and {theta_in.shape}")
-        self.force_error_, self.correction, f_cmd, th = np.empty(n), np.empty(n), np.empty(n), np.empty(J)
+        self.force_error_, self.correction, th = np.empty(n), np.empty(n), np.empty(J)
         feats = np.zeros(15 + J)   # calibration_features(readings, th)'s row: readings (5, 3) flat, then th
         self.grip_correction = _force_inputs(
             f_des, sensed, self.grip_weights, self.grip_correction, self.ki * dt, self.contact_threshold, theta_in,
-            self.hand.lower, self.hand.upper, self.grasp_idx, self.force_error_, self.correction, f_cmd, th, feats)
+            self.hand.lower, self.hand.upper, self.grasp_idx, self.force_error_, self.correction, th, feats)
         self.checked_ = self.network is None or self._n_force % self.check_every == 0
         self._n_force += 1
         if self.checked_:   # the fallback, or the check beside the network (module docstring)
-            readings = np.zeros((5, 3))
-            readings[self.grasp_idx, 0] = f_cmd                 # pad frame: [normal, t1, t2]
+            readings = feats[:15].reshape(5, 3)   # the commanded forces, pad frame: [normal, t1, t2]
             tips, jac = self._model.tip_frames_jacobian(th)   # one pass over the finger chains
             self.analytic_ = currents_from_forces(self.hand, th, readings_to_palm(self.hand, th, readings, frames=tips),
                                                   self.params, jacobian=jac)
@@ -194,18 +193,16 @@ def _commanded_forces(f_des: np.ndarray, sensed: np.ndarray, w: np.ndarray, grip
 @njit(cache=True)
 def _force_inputs(f_des: np.ndarray, sensed: np.ndarray, w: np.ndarray, grip_correction: float, ki_dt: float,
                   threshold: float, theta: np.ndarray, lower: np.ndarray, upper: np.ndarray, grasp_idx: np.ndarray,
-                  force_error: np.ndarray, correction: np.ndarray, f_cmd: np.ndarray, th: np.ndarray,
-                  feats: np.ndarray) -> float:
+                  force_error: np.ndarray, correction: np.ndarray, th: np.ndarray, feats: np.ndarray) -> float:
     """One `CurrentLaw.force` step's inputs, into the arrays given: the force error ``f_des - sensed``
-    (n,), the correction and the commanded forces (`_commanded_forces`), the joint angles clipped to
-    their limits (J,) and the network's feature row (zeros in, the commanded normal forces of the
-    grasping pads and ``th`` out; `ks_cli.control.motor.calibration_features`). Returns the new
-    grip-error integral (N)."""
+    (n,), the correction (`_commanded_forces`), the joint angles clipped to their limits (J,) and the
+    network's feature row (zeros in; out, the commanded normal forces of the grasping pads, the readings
+    (5, 3) flat, then ``th``; `ks_cli.control.motor.calibration_features`). Returns the new grip-error
+    integral (N)."""
     for i in range(f_des.shape[0]):
         force_error[i] = f_des[i] - sensed[i]
     fc, corr, grip_correction = _commanded_forces(f_des, sensed, w, grip_correction, ki_dt, threshold)
     for i in range(fc.shape[0]):
-        f_cmd[i] = fc[i]
         correction[i] = corr[i]
         feats[3 * grasp_idx[i]] = fc[i]
     off = feats.shape[0] - th.shape[0]

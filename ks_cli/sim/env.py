@@ -258,9 +258,7 @@ class SimEnv:
             self.settle_physics += time.perf_counter() - t0
             self.settle_physics_cpu += time.thread_time() - c0
         self.monitors.check_state()
-        state = self.readout.read()
-        self._last_reading = self.tactile.update(float(d.time), self.sensors.pads(d)[0], state.pad_rot)
-        obs = self._observation(state, self._last_reading.copy())
+        obs = self._sense(self.sensors.pads(d)[0])
         if self.camera is not None:
             obs.cloud = self.frame()
         self.truth_at_reset = self.truth()   # the perception-error metrics compare against the layout
@@ -296,15 +294,20 @@ class SimEnv:
             self.monitors.check_contacts(phase, pads, self.sensors.pair_force(d))
         if d.time > self.params.max_duration:
             raise EpisodeFailure("timeout", f"episode exceeded max_duration {self.params.max_duration:g} s")
-        state = self.readout.read()   # encoders and forward kinematics (the pads' frames: the sensors')
-        self._last_reading = self.tactile.update(float(d.time), pads[0], state.pad_rot)
-        obs = self._observation(state, self._last_reading)   # the sensor's new copy: this observation's alone
+        obs = self._sense(pads[0])
         self.step_time += time.perf_counter() - t_step
         if cmd.capture:
             if self.camera is None:
                 raise KsError("the command asks for a depth frame, but the environment has no camera")
             obs.cloud = self.frame()   # last: its forward pass leaves the sensed quantities of this step alone
         return obs
+
+    def _sense(self, pad_forces: np.ndarray) -> Observation:
+        """The observation of the state now, the fingertip sensors advanced with the pads' true forces
+        (P, 3) (world) at this state."""
+        state = self.readout.read()   # encoders and forward kinematics (the pads' frames: the sensors')
+        self._last_reading = self.tactile.update(float(self.data.time), pad_forces, state.pad_rot)
+        return self._observation(state, self._last_reading)   # the sensor's new copy: this observation's alone
 
     def observe(self) -> Observation:
         """What the robot senses now (the sensors' held sample, the state read out now)."""
