@@ -7,10 +7,10 @@ order**, whatever finished first:
   processes), as before;
 * ``scheduler="tcp://HOST:PORT"`` or the path of a Dask scheduler file: on an existing Dask
   cluster through ``distributed.Client`` (Dask's own client, scheduler and workers). The
-  ``shared`` arguments (configs, model arrays: never open files) are sent once, as one task whose
-  value every unit takes; each unit is one task. A worker that dies mid-run has its tasks re-run
-  elsewhere by the scheduler, and the shared value recomputed from its task if it held the only copy. An unreachable scheduler, or one that goes away, is a `KsError` (exit 2); the units
-  finished so far stay in the checkpoint.
+  ``shared`` arguments (configs, model arrays: never open files) are one task's value that every unit
+  takes; each unit is one task. A worker that dies mid-run has its tasks (the shared one too) re-run
+  elsewhere by the scheduler. An unreachable scheduler, or one that goes away, is a `KsError` (exit
+  2); the units finished so far stay in the checkpoint.
 
 A unit's randomness comes from its item (e.g. the trial index and the master seed), never from
 where or when it runs, so the results are bit-identical on the pool and on the cluster.
@@ -219,11 +219,6 @@ def _dask_call(fn: Callable[..., Any], item: Any, shared: Mapping[str, Any]) -> 
     return fn(item, **shared)
 
 
-def _shared_value(shared: dict[str, Any]) -> dict[str, Any]:
-    """The shared arguments, as the value of a task (`UnitPool._run_dask`)."""
-    return shared
-
-
 def parse_scheduler(value: str | None) -> str | None:
     """Check ``--scheduler``: ``tcp://HOST:PORT`` (any Dask comm address) or an existing scheduler file."""
     if value is None:
@@ -335,10 +330,9 @@ class UnitPool:
             raise
         try:
             try:
-                # the shared arguments as a task of their own, not scattered data: Dask's memory manager
-                # keeps one replica of a scattered value, and with the worker holding it every unit was
-                # lost ("lost dependencies"); a task's value is recomputed from its spec instead
-                shared_f = client.submit(_shared_value, dict(shared), pure=False) if shared else {}
+                # one task's value, not scattered data: Dask's memory manager keeps one replica of a scattered
+                # value, lost for good with its worker; a task's value is recomputed from its spec
+                shared_f = client.submit(dict, shared, pure=False) if shared else {}
                 # one future per unit; the futures of a dict are passed back as the dict of their values
                 index = {}
                 futures = []
