@@ -87,7 +87,7 @@ def test_wet_soft_produce_is_narrow_on_both_sides_and_touch_wins():
     calibration berries, the light ones mostly by drops and the firm ones by crushes at mu 0.3; both touch
     arms beat the best fixed grip at both levels (disjoint intervals) and crush none; at mu 0.3 the
     slip-aware arm meets the issue's target (>= 95 % of 200, Wilson lower bound >= 0.9); at mu 0.2 the
-    band at its constant 0.2 N holds more berries than the slip-aware arm, whose boosts raise its grip
+    band at its constant 0.175 N holds more berries than the slip-aware arm, whose boosts raise its grip
     (the band's efficiency is the lower at both levels), and neither arm holds 85 %."""
     rep = _file("wet-soft-produce")
     cal, touch = {}, {}

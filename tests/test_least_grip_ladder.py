@@ -1,8 +1,8 @@
 """The least-grip ladder (`ks_cli.studies.least_grip`): per seed the least constant target that held,
 each cell's efficiency against that seed's least holding grip, the hindsight oracle, the table, the
 planned cells; and the shipped ``least-grip`` study's regression file: consistent with its trials,
-printed in docs/tasks.md, and the findings the docs report. No simulation but the slow reproduction of four
-cells' first seed."""
+printed in docs/tasks.md, and the findings the docs report; the same for ``least-grip-report`` on the report
+seeds. No simulation but the slow reproduction of some cells' first seed."""
 
 from __future__ import annotations
 
@@ -108,30 +108,38 @@ def test_the_slip_aware_cells_do_not_multiply_by_the_band_grid():
     keys = plan_cells(spec, load_configs(spec), "calibration")
     assert len(keys) == 3 * (7 + 1)
     slip = [k for k in keys if k.regulation == "slip"]
-    assert len(slip) == 3 and {(k.force_min, k.force_max) for k in slip} == {(0.2, 0.2)}   # the config's band
+    assert len(slip) == 3 and {(k.force_min, k.force_max) for k in slip} == {(0.175, 0.175)}   # the config's band
 
 
 # ----------------------------------------------------------------------------- the shipped study
 
-def _file() -> dict:
-    return load_regression(REPO / "tests" / "regression" / "studies" / "least-grip.json")
+LADDERS = {"least-grip": 100, "least-grip-report": 200}   # the shipped ladder studies: trials per cell
 
 
-def test_the_regression_file_is_its_trials_ladder():
-    rep = _file()
+def _file(name: str = "least-grip") -> dict:
+    return load_regression(REPO / "tests" / "regression" / "studies" / f"{name}.json")
+
+
+@pytest.mark.parametrize("name", LADDERS)
+def test_the_regression_file_is_its_trials_ladder(name):
+    from ks_cli.studies.spec import load_study
+
+    rep, spec = _file(name), load_study(name)
     cells = [{k: v for k, v in c.items() if not k.startswith("least_grip")} for c in rep["cells"]]
     again = annotate_least_grip(cells, [c["trials"] for c in rep["cells"]])
+    assert {c["split"] for c in rep["cells"]} == {spec.split}
     for stored, fresh in zip(rep["cells"], again, strict=True):
-        assert stored["n"] == len(stored["trials"]) == 100
+        assert stored["n"] == len(stored["trials"]) == LADDERS[name]
         assert stored["successes"] == sum(t["success"] for t in stored["trials"])
         for k in ("least_grip_efficiency", "least_grip_n", "least_grip_oracle"):
             assert stored[k] == fresh[k], (stored["condition"], stored["severity"], stored["band_n"], k)
 
 
-def test_the_docs_print_the_ladder_table():
-    rep = _file()
+@pytest.mark.parametrize("name", LADDERS)
+def test_the_docs_print_the_ladder_table(name):
+    rep = _file(name)
     text = (REPO / "docs" / "tasks.md").read_text(encoding="utf-8")
-    start, end = markers("least-grip")
+    start, end = markers(name)
     block = text[text.index(start):text.index(end)]
     assert TABLES["least_grip"].render(rep["cells"], []) in block
 
@@ -178,10 +186,49 @@ def test_the_findings_the_docs_report():
     assert oracle[wet2][0] < 95 <= min(oracle[dry][0], oracle[wet3][0]) and all(n == 100 for _, n in oracle.values())
 
 
+def test_the_report_ladder_findings_the_docs_report():
+    """docs/tasks.md, "The ladder on the report seeds": on report seeds the shipped band (0.175 N) holds
+    >= 95 % of the dry berries (Wilson lower bound >= 0.9, none crushed) within 1.5 times the least
+    holding grip, and 0.2 N holds more at above 1.5; on the wet berries no constant target meets both
+    targets, and at mu 0.2 the hindsight ceiling is below 95 %. Its 0.175 N rungs are the soft-produce
+    and wet-soft-produce studies' band cells, record for record."""
+    cells = _file("least-grip-report")["cells"]
+    def get(severity: float, target: float) -> dict:
+        found = [c for c in cells if c["severity"] == severity and c["band_n"] == [target, target]]
+        assert len(found) == 1
+        return found[0]
+    shipped, firmer = get(1.0, 0.175), get(1.0, 0.2)
+    assert shipped["successes"] >= 0.95 * shipped["n"] and shipped["wilson"][0] >= 0.9
+    assert "broken" not in shipped["failures"] and shipped["least_grip_efficiency"] <= 1.5
+    assert firmer["successes"] > shipped["successes"] and firmer["least_grip_efficiency"] > 1.5
+    for sev in (0.2, 0.3):
+        assert not any(c["successes"] >= 0.95 * c["n"] and c["least_grip_efficiency"] <= 1.5
+                       for c in cells if c["severity"] == sev), sev
+    held, n = get(0.2, 0.175)["least_grip_oracle"]
+    assert n == 200 and held < 0.95 * n
+    for study, sev in (("soft-produce", 1.0), ("wet-soft-produce", 0.2), ("wet-soft-produce", 0.3)):
+        band = [c for c in _file(study)["cells"] if c["split"] == "report" and c.get("regulation") == "band"
+                and c["severity"] == sev]
+        assert len(band) == 1 and band[0]["band_n"] == [0.175, 0.175]
+        assert band[0]["trials"] == get(sev, 0.175)["trials"], (study, sev)
+
+
+#: the cells whose first seed the slow test reruns: (severity, band, regulation) per shipped ladder (band
+#: None: the slip-aware cell, which ignores the band it is labelled with, the config's when it ran)
+FIRST_SEED_CELLS = {
+    # the lowest and the shipped target and the slip-aware arm on the dry berry, the shipped target at mu 0.2
+    "least-grip": [(1.0, [0.1, 0.1], "band"), (1.0, [0.175, 0.175], "band"), (1.0, None, "slip"),
+                   (0.2, [0.175, 0.175], "band")],
+    # the shipped target dry and at mu 0.3, the top rung at mu 0.2
+    "least-grip-report": [(1.0, [0.175, 0.175], "band"), (0.3, [0.175, 0.175], "band"), (0.2, [0.25, 0.25], "band")],
+}
+
+
 @pytest.mark.slow
-def test_the_first_seed_of_four_cells_reproduces_the_file(tmp_path_factory):
-    """The lowest and the shipped target and the slip-aware arm on the dry berry, and the shipped target at
-    mu 0.2, rerun on the first calibration seed, match the stored records (`RECORD_TOLERANCES`)."""
+@pytest.mark.parametrize("name", LADDERS)
+def test_the_first_seed_of_some_cells_reproduces_the_file(name, tmp_path_factory):
+    """The cells of `FIRST_SEED_CELLS`, rerun on their first seed, match the stored records
+    (`RECORD_TOLERANCES`)."""
     from ks_cli.config import load_hand
     from ks_cli.studies.cells import CellKey
     from ks_cli.studies.regression import record_disagreements, trial_record
@@ -189,13 +236,14 @@ def test_the_first_seed_of_four_cells_reproduces_the_file(tmp_path_factory):
     from ks_cli.studies.spec import load_study
     from ks_cli.studies.units import Unit, run_unit
 
-    spec = load_study("least-grip").with_trials(1)
+    spec = load_study(name).with_trials(1)
     train_dir = tmp_path_factory.getbasetemp() / "report_train"   # shared with the other studies' tests
     shared, _ = study_inputs(spec, load_hand(), train_dir)
-    chosen = [(1.0, [0.1, 0.1], "band"), (1.0, [0.2, 0.2], "band"), (1.0, [0.2, 0.2], "slip"), (0.2, [0.2, 0.2], "band")]
-    for sev, band, reg in chosen:
-        c = next(c for c in _file()["cells"] if (c["severity"], c["band_n"], c["regulation"]) == (sev, band, reg))
-        key = CellKey(c["task"], c["condition"], sev, "touch", "calibration", force_min=band[0], force_max=band[1],
+    for sev, band, reg in FIRST_SEED_CELLS[name]:
+        c = next(c for c in _file(name)["cells"]
+                 if (c["severity"], c["regulation"]) == (sev, reg) and band in (None, c["band_n"]))
+        lo, hi = c["band_n"]
+        key = CellKey(c["task"], c["condition"], sev, "touch", spec.split, force_min=lo, force_max=hi,
                       force_limit=c["force_limit_n"], regulation=reg)
         got = trial_record(run_unit(Unit(key, 0, c["seeds"][0]), **shared))
         assert not record_disagreements(got, c["trials"][0]), (sev, band, reg, got, c["trials"][0])

@@ -15,7 +15,7 @@ from ks_cli.studies.spec import load_study, shipped_studies
 
 HEAD = 'description = "a test"\ntasks = ["grape"]\n'
 BODY = '[seeds]\nreport = [0, 1]\n\n[arms.touch]\n\n[conditions.nominal]\n'
-SHIPPED = ("egg-stress", "least-grip", "payload", "push", "regulation-sweep", "slippery", "soft-produce", "squeeze-sweep",
+SHIPPED = ("egg-stress", "least-grip", "least-grip-report", "payload", "push", "regulation-sweep", "slippery", "soft-produce", "squeeze-sweep",
            "touch-vs-best-fixed", "trial-report", "wet-soft-produce")
 
 
@@ -51,7 +51,8 @@ def test_shipped_studies_parse_with_disjoint_seeds():
                       "payload": (("payload", (200.0,)),), "push": (("push", (5.0,)),),
                       "egg-stress": (("fast_carry", (1.0,)), ("size_error", (5.0,)), ("motor_mismatch", (20.0,))),
                       "wet-soft-produce": (("slippery+soft=1", (0.2, 0.3)),),
-                      "least-grip": (("soft", (1.0,)), ("slippery+soft=1", (0.2, 0.3)))}
+                      "least-grip": (("soft", (1.0,)), ("slippery+soft=1", (0.2, 0.3))),
+                      "least-grip-report": (("soft", (1.0,)), ("slippery+soft=1", (0.2, 0.3)))}
         assert spec.name == name and spec.conditions == conditions.get(name, (("nominal", (None,)),))
         if spec.report_seeds is not None and spec.calibration_seeds is not None:
             assert spec.report_seeds[1] < spec.calibration_seeds[0]
@@ -153,8 +154,9 @@ def test_command_line_errors(tmp_path, capsys):
     assert _err(capsys, ["study"]) == \
         "error: give a study file or the name of a shipped study (`ks study --list` names them)"
     assert _err(capsys, ["study", "nosuch"]) == (
-        "error: nosuch: no such study file, and no shipped study of that name (shipped: egg-stress, least-grip, payload, push, "
-        "regulation-sweep, slippery, soft-produce, squeeze-sweep, touch-vs-best-fixed, trial-report, wet-soft-produce; `ks study --list`)")
+        "error: nosuch: no such study file, and no shipped study of that name (shipped: egg-stress, least-grip, least-grip-report, payload, "
+        "push, regulation-sweep, slippery, soft-produce, squeeze-sweep, touch-vs-best-fixed, trial-report, wet-soft-produce; "
+        "`ks study --list`)")
     assert _err(capsys, ["study", "trial-report", "--trials", "0"]) == "error: --trials must be >= 1, got 0"
     msg = _err(capsys, ["study", "trial-report", "--tasks", "bread"])
     assert msg.endswith("trial-report.toml: --tasks: ['bread'] not among the study's tasks egg, ketchup, grape")

@@ -332,9 +332,9 @@ def parse_study(raw: dict[str, Any], path: str, text: str = "") -> StudySpec:
 
 
 def shipped_studies() -> dict[str, Path]:
-    """The studies shipped in ``ks_cli/data/studies/`` by name (the file's stem)."""
+    """The studies shipped in ``ks_cli/data/studies/`` by name (the file's stem), in the names' order."""
     folder = data_path("studies")
-    return {p.stem: p for p in sorted(folder.glob("*.toml"))}
+    return {p.stem: p for p in sorted(folder.glob("*.toml"), key=lambda p: p.stem)}
 
 
 def study_path(name_or_path: str | Path) -> Path:
