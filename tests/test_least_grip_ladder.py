@@ -213,11 +213,11 @@ def test_the_report_ladder_findings_the_docs_report():
         assert band[0]["trials"] == get(sev, 0.175)["trials"], (study, sev)
 
 
-#: the cells whose first seed the slow test reruns: (severity, band, regulation) per shipped ladder (band
-#: None: the slip-aware cell, which ignores the band it is labelled with, the config's when it ran)
+#: the cells whose first seed the slow test reruns: (severity, band, regulation) per shipped ladder (the
+#: slip-aware cell is labelled with the config's band, which it ignores)
 FIRST_SEED_CELLS = {
     # the lowest and the shipped target and the slip-aware arm on the dry berry, the shipped target at mu 0.2
-    "least-grip": [(1.0, [0.1, 0.1], "band"), (1.0, [0.175, 0.175], "band"), (1.0, None, "slip"),
+    "least-grip": [(1.0, [0.1, 0.1], "band"), (1.0, [0.175, 0.175], "band"), (1.0, [0.175, 0.175], "slip"),
                    (0.2, [0.175, 0.175], "band")],
     # the shipped target dry and at mu 0.3, the top rung at mu 0.2
     "least-grip-report": [(1.0, [0.175, 0.175], "band"), (0.3, [0.175, 0.175], "band"), (0.2, [0.25, 0.25], "band")],
@@ -240,10 +240,8 @@ def test_the_first_seed_of_some_cells_reproduces_the_file(name, tmp_path_factory
     train_dir = tmp_path_factory.getbasetemp() / "report_train"   # shared with the other studies' tests
     shared, _ = study_inputs(spec, load_hand(), train_dir)
     for sev, band, reg in FIRST_SEED_CELLS[name]:
-        c = next(c for c in _file(name)["cells"]
-                 if (c["severity"], c["regulation"]) == (sev, reg) and band in (None, c["band_n"]))
-        lo, hi = c["band_n"]
-        key = CellKey(c["task"], c["condition"], sev, "touch", spec.split, force_min=lo, force_max=hi,
+        c = next(c for c in _file(name)["cells"] if (c["severity"], c["band_n"], c["regulation"]) == (sev, band, reg))
+        key = CellKey(c["task"], c["condition"], sev, "touch", spec.split, force_min=band[0], force_max=band[1],
                       force_limit=c["force_limit_n"], regulation=reg)
         got = trial_record(run_unit(Unit(key, 0, c["seeds"][0]), **shared))
         assert not record_disagreements(got, c["trials"][0]), (sev, band, reg, got, c["trials"][0])
