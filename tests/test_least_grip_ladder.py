@@ -120,6 +120,15 @@ def _file(name: str = "least-grip") -> dict:
     return load_regression(REPO / "tests" / "regression" / "studies" / f"{name}.json")
 
 
+def _ladder_cell(cells: list[dict], severity: float, target: float | None) -> dict:
+    """The one cell of a ladder study at ``severity``: the band regulator's rung at ``target`` (N), or
+    the slip-aware arm (``target`` None)."""
+    found = [c for c in cells if c["severity"] == severity and (
+        c["regulation"] == "slip" if target is None else c["regulation"] == "band" and c["band_n"] == [target, target])]
+    assert len(found) == 1
+    return found[0]
+
+
 @pytest.mark.parametrize("name", LADDERS)
 def test_the_regression_file_is_its_trials_ladder(name):
     from ks_cli.studies.spec import load_study
@@ -168,10 +177,7 @@ def test_the_findings_the_docs_report():
     loses the wet berry at mu 0.2, and the hindsight ceiling there stays below 95 %."""
     cells = _file()["cells"]
     def get(severity: float, target: float | None) -> dict:
-        found = [c for c in cells if c["severity"] == severity and (
-            c["regulation"] == "slip" if target is None else c["regulation"] == "band" and c["band_n"] == [target, target])]
-        assert len(found) == 1
-        return found[0]
+        return _ladder_cell(cells, severity, target)
     dry, wet2, wet3 = 1.0, 0.2, 0.3
     for sev in (dry, wet2, wet3):
         band, slip, lighter = get(sev, 0.2), get(sev, None), get(sev, 0.175)
@@ -194,9 +200,7 @@ def test_the_report_ladder_findings_the_docs_report():
     and wet-soft-produce studies' band cells, record for record."""
     cells = _file("least-grip-report")["cells"]
     def get(severity: float, target: float) -> dict:
-        found = [c for c in cells if c["severity"] == severity and c["band_n"] == [target, target]]
-        assert len(found) == 1
-        return found[0]
+        return _ladder_cell(cells, severity, target)
     shipped, firmer = get(1.0, 0.175), get(1.0, 0.2)
     assert shipped["successes"] >= 0.95 * shipped["n"] and shipped["wilson"][0] >= 0.9
     assert "broken" not in shipped["failures"] and shipped["least_grip_efficiency"] <= 1.5
