@@ -27,6 +27,13 @@ def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     return R
 
 
+@njit(cache=True)
+def frame_point(p: np.ndarray, R: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``p + R @ x``: a point ``x`` (3,) of a frame at position ``p`` (3,), rotation ``R`` (3, 3) in
+    the parent frame (the product is BLAS's gemv, as numpy's ``@``)."""
+    return p + np.dot(R, x)
+
+
 def matrix_from_quat_wxyz(q: np.ndarray) -> np.ndarray:
     """Rotation matrix (3, 3) of a quaternion (4,) ``(w, x, y, z)`` (normalised first)."""
     return quat_to_matrix(np.ascontiguousarray(q, dtype=float).reshape(4))

@@ -2,7 +2,7 @@
 textbook form) compute: the KMP reference's interpolation against ``np.interp`` per column, the
 contact frames, the sensed contact forces, the friction margins, the regulator's force target and
 step, the position loop's currents, the damped least-squares IK step and the rotation error, and
-the level-by-level finger chains against the chain-by-chain loop they replaced. The kernels sum in
+the compiled finger chains against the chain-by-chain loop. The kernels sum in
 their own order, so they agree to round-off (1e-12 relative), not bit for bit."""
 
 from __future__ import annotations

@@ -74,16 +74,23 @@ def test_opposing_share_goes_to_the_touching_pads():
     np.testing.assert_allclose(f, [1.5, 0.75, 0.75])
 
 
-def test_network_forward_pass_equals_predict():
+@pytest.mark.parametrize("layers, activation", [((8,), "tanh"), ((8, 6), "relu"), ((8,), "logistic"),
+                                               ((6, 6, 6), "tanh"), ((8,), "identity")])
+def test_network_forward_pass_equals_predict(layers, activation):
+    """The loop's forward pass (compiled affine layers, numpy's or SciPy's activation between them) gives
+    ``network.predict``'s numbers, for every activation scikit-learn offers and 1-3 hidden layers: bit for
+    bit on the locked stack here; to round-off where numba's BLAS (SciPy's OpenBLAS) rounds otherwise
+    than numpy's."""
     hand = load_hand()
     rng = np.random.default_rng(0)
     R = rng.normal(size=(80, 5, 3))
     T = rng.uniform(hand.lower, hand.upper, size=(80, hand.n_joints))
     X = calibration_features(R, T)
     y = X[:, :hand.n_joints] * 0.1 + 0.05 * np.tanh(X[:, -hand.n_joints:])
-    net = ForceToCurrentMLP(hidden_layer_sizes=(8,), max_iter=50).fit(X, y)
+    net = ForceToCurrentMLP(hidden_layer_sizes=layers, activation=activation, max_iter=50).fit(X, y)
     law = CurrentLaw(hand, motor_params(hand), np.array([0, 1, 2]), kp=2.0, kv=0.02, network=net)
-    np.testing.assert_allclose(law.network_currents(X[:1]), net.predict(X[:1])[0], atol=1e-12)
+    for x in X[:40]:
+        np.testing.assert_allclose(law.network_currents(x), net.predict(x[None, :])[0], rtol=1e-12, atol=1e-14)
 
 
 def test_analytic_check_beside_the_network_is_sampled_and_leaves_the_command_unchanged():

@@ -1,4 +1,8 @@
-"""The control step's small compiled helpers equal the numpy forms they replace, bit for bit."""
+"""The control step's small compiled helpers equal the numpy forms they replace: bit for bit where they
+are element-wise arithmetic, to round-off (`LIBRARY_TOL`) where they call LAPACK and BLAS. Numba's
+``np.linalg.svd`` and ``np.dot`` call the same routines as numpy's, from SciPy's OpenBLAS build rather
+than numpy's; on the locked stack here they give numpy's bits (the episodes are identical bit for bit),
+but another CPU's OpenBLAS kernels, or another pair of OpenBLAS versions, may round the two differently."""
 
 from __future__ import annotations
 
@@ -11,6 +15,9 @@ from ks_cli.sim.mechanics import BreakageMonitor
 from ks_cli.sim.monitors import _sane_state
 from ks_cli.sim.robot_handles import _clip_currents
 from ks_cli.sim.rows import as_rows
+
+#: Compiled against numpy's library calls: the same routines, possibly other kernels (module docstring).
+LIBRARY_TOL = dict(rtol=1e-12, atol=1e-14)
 
 
 def test_as_rows_slices_progressions() -> None:
@@ -86,9 +93,9 @@ def test_breakage_filter_is_the_mean_of_its_ring() -> None:
         assert mon.update(raw[k], 0.001 * k) == float(np.mean(ring[:n]))
 
 
-def test_balancing_forces_is_numpys_pinv_bit_for_bit() -> None:
-    """`balancing_forces` runs np.linalg.pinv's steps itself: the same numbers, for full-rank and
-    rank-deficient (two-contact) grasp matrices."""
+def test_balancing_forces_is_numpys_pinv() -> None:
+    """`balancing_forces` runs np.linalg.pinv's steps itself, compiled: the same numbers (to the
+    libraries' round-off), for full-rank and rank-deficient (two-contact) grasp matrices."""
     from ks_cli.control.grasp import balancing_forces
 
     rng = np.random.default_rng(6)
@@ -97,7 +104,7 @@ def test_balancing_forces_is_numpys_pinv_bit_for_bit() -> None:
         G = grasp_matrix(rng.normal(size=(n, 3)) * 0.03, rng.normal(size=3) * 0.01)
         w = rng.normal(size=6)
         expected = (np.linalg.pinv(G, rcond=1e-6) @ w).reshape(-1, 3)
-        np.testing.assert_array_equal(balancing_forces(G, w), expected)
+        np.testing.assert_allclose(balancing_forces(G, w), expected, **LIBRARY_TOL)
     assert balancing_forces(grasp_matrix(np.zeros((0, 3)), np.zeros(3)), np.ones(6)).shape == (0, 3)
 
 
@@ -133,3 +140,123 @@ def test_held_contact_summary_equals_the_numpy_reductions() -> None:
         finite = mg[np.isfinite(mg)]
         assert (np.isnan(least) and finite.size == 0) or least == finite.min()
         assert slipping == bool((mg < 0.0).any()) and moved == 0.0
+
+
+def test_wrench_need_is_the_numpy_composition() -> None:
+    """`wrench_need` (one compiled pass, `inertial_squeeze`) equals its numpy composition: the grasp
+    matrix, the wrench ``m (a - g)``, ``np.linalg.pinv(G) @ w``, the contact frames towards the
+    centre and ``max(|F_t| / (mu (1 - m*)) - F_n)`` at least 0, for 1-5 contacts, coincident ones
+    (a rank-deficient G) and no acceleration."""
+    from ks_cli.control.grasp import object_wrench, required_normal_force, to_contact_frames
+    from ks_cli.control.synergy import ObjectPrior, wrench_need
+
+    rng = np.random.default_rng(8)
+    for k in range(400):
+        n = int(rng.integers(1, 6))
+        pads, centre = rng.normal(size=(n, 3)) * 0.03, rng.normal(size=3) * 0.01
+        if k % 5 == 0 and n > 1:
+            pads[1] = pads[0]
+        prior = ObjectPrior(float(rng.uniform(0.003, 0.5)), float(rng.uniform(0.1, 1.0)), 10.0)
+        accel = None if k % 3 == 0 else rng.normal(size=3)
+        margin = float(rng.uniform(0.0, 0.8))
+        fb = (np.linalg.pinv(grasp_matrix(pads, centre), rcond=1e-6) @ object_wrench(prior.mass, accel)).reshape(-1, 3)
+        cf = to_contact_frames(fb, centre[None, :] - pads)
+        expected = max(float((required_normal_force(cf[:, 1], prior.friction, margin) - cf[:, 0]).max()), 0.0)
+        assert wrench_need(pads, centre, prior, accel, margin) == pytest.approx(expected, rel=1e-12, abs=1e-14)
+    assert wrench_need(np.zeros((0, 3)), np.zeros(3), ObjectPrior(0.1, 0.5, 10.0), None, 0.5) == 0.0
+
+
+def _level_by_level(geom, theta):
+    """The finger chains as numpy stacked products, level by level (the form the compiled
+    `_chain_poses`, `_pad_points` and `_pad_jacobian` replaced): link frames, pad points and the
+    pad-point Jacobian (5, 3, J)."""
+    import math
+
+    c = geom.link_consts
+    depth = np.zeros(len(c.parent), dtype=int)
+    for link, up in enumerate(c.parent):
+        depth[link] = 0 if up < 0 else depth[up] + 1
+    a = (c.coeff * theta[c.actuator]).tolist()
+    s = np.array([math.sin(x) for x in a])[:, None, None]
+    cm = np.array([1.0 - math.cos(x) for x in a])[:, None, None]
+    local = c.rot + s * c.rk + cm * c.rk2
+    R, p = np.empty_like(local), np.empty((len(a), 3))
+    for d in range(depth.max() + 1):
+        idx = np.flatnonzero(depth == d)
+        parent = c.parent[idx]
+        if d == 0:
+            p[idx] = c.pos[idx] + 0.0
+            R[idx] = local[idx]
+        else:
+            p[idx] = p[parent] + np.matmul(R[parent], c.pos[idx][:, :, None])[:, :, 0]
+            R[idx] = np.matmul(R[parent], local[idx])
+    tips = np.matmul(R[c.last], geom.pad_point[:, :, None])[:, :, 0] + p[c.last]
+    w = np.einsum("lij,lj->li", R, c.axis)
+    dv = tips[c.finger] - p
+    cols = np.stack([w[:, 1] * dv[:, 2] - w[:, 2] * dv[:, 1], w[:, 2] * dv[:, 0] - w[:, 0] * dv[:, 2],
+                     w[:, 0] * dv[:, 1] - w[:, 1] * dv[:, 0]], axis=1)
+    J = np.zeros((len(tips), theta.size, 3))
+    np.add.at(J, (c.finger, c.actuator), c.coeff[:, None] * cols)
+    return R, p, tips, J.transpose(0, 2, 1)
+
+
+def test_finger_chain_kernels_equal_the_stacked_numpy_form() -> None:
+    """The compiled chains (link by link, BLAS's gemv / gemm as numpy's ``@``) give the numbers of
+    the level-by-level stacked numpy products (to the libraries' round-off): link frames, pad frames
+    and the pad-point Jacobian."""
+    from ks_cli.config import load_hand
+    from ks_cli.control.hand_geometry import hand_geometry
+    from ks_cli.control.kinematics import _link_frames, fingertip_frames_jacobian
+
+    hand = load_hand()
+    geom = hand_geometry(hand)
+    rng = np.random.default_rng(9)
+    for i in range(200):
+        theta = rng.uniform(hand.lower, hand.upper) * (rng.random(hand.n_joints) > 0.3 * (i % 2))
+        R0, p0, tips0, J0 = _level_by_level(geom, theta)
+        R, p = _link_frames(geom, theta)
+        frames, J = fingertip_frames_jacobian(hand, theta, geom)
+        np.testing.assert_allclose(R, R0, **LIBRARY_TOL)
+        np.testing.assert_allclose(p, p0, **LIBRARY_TOL)
+        np.testing.assert_allclose(frames[:, :3, 3], tips0, **LIBRARY_TOL)
+        np.testing.assert_allclose(frames[:, :3, :3], R0[geom.link_consts.last], **LIBRARY_TOL)
+        np.testing.assert_allclose(J, J0, **LIBRARY_TOL)
+
+
+def test_the_monitors_views_follow_the_simulated_state() -> None:
+    """The held-contact check reads MuJoCo's buffers through views made once (`Monitors._held_views`):
+    after the world moves they hold what a fresh read of the state gives."""
+    import mujoco
+
+    from ks_cli.config import load_hand
+    from ks_cli.tasks.rollout import EpisodeOptions, build_env
+    from ks_cli.tasks.task_config import load_task_config
+    from ks_cli.tasks.variation import Variation
+
+    env = build_env(load_task_config("egg"), load_hand(), EpisodeOptions(perception=False), Variation(), 0)
+    m, d = env.model, env.data
+    views = env.monitors._held_views()
+    egg_before = views[6].copy()
+    d.qvel[:] = np.random.default_rng(0).normal(size=m.nv) * 0.5   # the arm, the hand and the egg all move
+    mujoco.mj_step(m, d, 20)
+    fresh = env.monitors._held_views()
+    for v, f in zip(views, fresh):
+        if isinstance(v, np.ndarray):
+            np.testing.assert_array_equal(v, f)
+        else:
+            assert v == f
+    np.testing.assert_array_equal(views[6], d.xpos[env.obj_body])
+    assert not np.array_equal(views[6], egg_before)   # the egg moved: the view shows where it is now
+
+
+def test_frame_point_is_numpys_product() -> None:
+    """`frame_point` (the carried object's centre, ``p + R @ x``) gives numpy's numbers (to the
+    libraries' round-off), also on a rotation that is a view of a larger buffer (the observation's read-out)."""
+    from ks_cli.transforms import frame_point
+
+    rng = np.random.default_rng(10)
+    buf = np.empty(12)
+    for _ in range(500):
+        buf[:] = rng.normal(size=12)
+        p, R, x = buf[:3], buf[3:].reshape(3, 3), rng.normal(size=3) * 0.05
+        np.testing.assert_allclose(frame_point(p, R, x), p + R @ x, **LIBRARY_TOL)

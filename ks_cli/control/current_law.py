@@ -75,24 +75,33 @@ class CurrentLaw:
         self.source = "network" if network is not None else "analytic"
         self._layers = None
         if network is not None and hasattr(network, "mlp_"):
+            from scipy.special import expit  # scikit-learn's logistic
+
             m = network.mlp_
-            self._layers = [(np.asarray(W, dtype=float), np.asarray(b, dtype=float))
+            self._layers = [(np.ascontiguousarray(W, dtype=float), np.ascontiguousarray(b, dtype=float))
                             for W, b in zip(m.coefs_, m.intercepts_)]
             self._act = {"tanh": np.tanh, "relu": lambda z: np.maximum(z, 0.0), "identity": lambda z: z,
-                         "logistic": lambda z: 1.0 / (1.0 + np.exp(-z))}[m.activation]
+                         "logistic": expit}[m.activation]
 
     def network_currents(self, features: np.ndarray) -> np.ndarray:
-        """The network's currents (J,) for one feature row: its forward pass in numpy (the same
-        numbers as ``network.predict``, without scikit-learn's per-call overhead in the loop)."""
+        """The network's currents (J,) for one feature row: its forward pass, the same numbers as
+        ``network.predict`` without scikit-learn's per-call overhead in the loop. The affine layers
+        are compiled (`_input_layer`, `_affine`, `_output_layer`: BLAS's gemv, as numpy's ``@``); the
+        activation between them is numpy's own (its vectorised ``tanh`` rounds differently from the
+        C library's)."""
         net = self.network
         if self._layers is None:
             return np.asarray(net.predict(np.asarray(features, dtype=float).reshape(1, -1)), dtype=float)[0]
-        z = (np.asarray(features, dtype=float).ravel() - net.x_mean_) / net.x_scale_
-        for i, (W, b) in enumerate(self._layers):
-            z = z @ W + b
-            if i < len(self._layers) - 1:
-                z = self._act(z)
-        return z * net.y_scale_ + net.y_mean_
+        layers = self._layers
+        x = np.ascontiguousarray(features, dtype=float).ravel()
+        W, b = layers[0]
+        if len(layers) == 1:
+            return _output_layer(_standardised(x, net.x_mean_, net.x_scale_), W, b, net.y_scale_, net.y_mean_)
+        z = _input_layer(x, net.x_mean_, net.x_scale_, W, b)
+        for W, b in layers[1:-1]:
+            z = _affine(self._act(z), W, b)
+        W, b = layers[-1]
+        return _output_layer(self._act(z), W, b, net.y_scale_, net.y_mean_)
 
     def position(self, theta_ref: np.ndarray, theta: np.ndarray, theta_dot: np.ndarray) -> np.ndarray:
         return position_loop_currents(theta_ref, theta, theta_dot, kp=self.kp, kv=self.kv, params=self.params)
@@ -227,4 +236,34 @@ def _force_currents(position: np.ndarray, from_force: np.ndarray, force_joints: 
         out[j] = from_force[j] + impedance * position[j]
     for j in range(out.shape[0]):
         out[j] = min(max(out[j], -limit[j]), limit[j])
+    return out
+
+
+@njit(cache=True)
+def _standardised(x: np.ndarray, mean: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """``(x - mean) / scale``: the network's standardised input."""
+    z = np.empty(x.shape[0])
+    for i in range(x.shape[0]):
+        z[i] = (x[i] - mean[i]) / scale[i]
+    return z
+
+
+@njit(cache=True)
+def _input_layer(x: np.ndarray, mean: np.ndarray, scale: np.ndarray, W: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The first layer's pre-activation ``((x - mean) / scale) @ W + b``."""
+    return np.dot(_standardised(x, mean, scale), W) + b
+
+
+@njit(cache=True)
+def _affine(z: np.ndarray, W: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """A hidden layer's pre-activation ``z @ W + b``."""
+    return np.dot(z, W) + b
+
+
+@njit(cache=True)
+def _output_layer(z: np.ndarray, W: np.ndarray, b: np.ndarray, y_scale: np.ndarray, y_mean: np.ndarray) -> np.ndarray:
+    """The output layer ``z @ W + b``, back in amperes: ``* y_scale + y_mean``."""
+    out = np.dot(z, W) + b
+    for i in range(out.shape[0]):
+        out[i] = out[i] * y_scale[i] + y_mean[i]
     return out

@@ -92,17 +92,28 @@ def balancing_forces(G: np.ndarray, wrench: np.ndarray, rcond: float = 1e-6) -> 
     """Minimum-norm contact forces ``pinv(G) w`` (first term of Eq. 11); shape (n, 3).
 
     The pseudo-inverse is ``np.linalg.pinv``'s own steps for one real matrix (thin SVD, singular
-    values at most ``rcond`` times the largest dropped, ``V diag(1/s) U^T``): the same numbers
-    without its checks for stacks and complex input, which cost more than the SVD of a 6 x 3n G."""
-    G = np.asarray(G, dtype=float)
+    values at most ``rcond`` times the largest dropped, ``V diag(1/s) U^T``), compiled (`_pinv_apply`):
+    the same numbers, as the SVD and the products are the same LAPACK and BLAS calls, without
+    numpy's checks for stacks and complex input, which cost more than the SVD of a 6 x 3n G."""
+    G = np.ascontiguousarray(G, dtype=float)
     if G.size == 0:   # no contacts: no forces (as pinv of an empty matrix)
         return np.zeros((0, 3))
+    return _pinv_apply(G, np.ascontiguousarray(wrench, dtype=float), float(rcond)).reshape(-1, 3)
+
+
+@njit(cache=True)
+def _pinv_apply(G: np.ndarray, w: np.ndarray, rcond: float) -> np.ndarray:
+    """``pinv(G) w`` (3n,) by np.linalg.pinv's steps: ``u, s, vt = svd(G)``, ``1 / s`` where ``s >
+    rcond max(s)`` (else 0), ``vt.T @ (s[:, None] * u.T) @ w``."""
     u, s, vt = np.linalg.svd(G, full_matrices=False)
-    large = s > rcond * s.max()
-    s = np.divide(1, s, where=large, out=s)
-    s[~large] = 0
-    f = np.matmul(vt.T, s[:, None] * u.T) @ np.asarray(wrench, dtype=float)
-    return f.reshape(-1, 3)
+    cut = rcond * s.max()
+    for i in range(s.shape[0]):
+        s[i] = 1.0 / s[i] if s[i] > cut else 0.0
+    su = np.empty((s.shape[0], u.shape[0]))   # s[:, None] * u.T
+    for i in range(s.shape[0]):
+        for j in range(u.shape[0]):
+            su[i, j] = s[i] * u[j, i]
+    return np.dot(np.dot(vt.T, su), w)
 
 
 def internal_force_basis(G: np.ndarray, rcond: float = 1e-9) -> np.ndarray:
@@ -184,10 +195,43 @@ def squeeze_for_wrench(G: np.ndarray, wrench: np.ndarray, normals: np.ndarray, m
     contact; the internal squeeze adds normal force until every contact reaches
     ``margin_target`` (a grasp whose squeeze is shared equally along the synergy direction).
     """
-    fb = balancing_forces(G, wrench)
-    cf = to_contact_frames(fb, normals)
-    need = required_normal_force(cf[:, 1], mu, margin_target) - cf[:, 0]
-    return max(float(need.max()), 0.0)
+    G = np.ascontiguousarray(G, dtype=float)
+    if G.size == 0:
+        return 0.0
+    return _squeeze_for_wrench(G, np.ascontiguousarray(wrench, dtype=float),
+                               np.ascontiguousarray(normals, dtype=float).reshape(-1, 3), float(mu),
+                               float(margin_target))
+
+
+@njit(cache=True)
+def _squeeze_for_wrench(G: np.ndarray, w: np.ndarray, normals: np.ndarray, mu: float, margin_target: float) -> float:
+    """`squeeze_for_wrench` of a non-empty G: ``max(required_normal_force(|F_t|) - F_n)`` over the
+    contacts of the balancing forces, at least 0 (NaN kept)."""
+    cf = to_contact_frames(_pinv_apply(G, w, 1e-6).reshape(-1, 3), normals)
+    den = mu * (1.0 - margin_target)
+    need = cf[0, 1] / den - cf[0, 0]
+    for i in range(1, cf.shape[0]):   # np.max: NaN wins
+        v = cf[i, 1] / den - cf[i, 0]
+        if v > need or math.isnan(v):
+            need = v if not math.isnan(need) else need
+    return 0.0 if 0.0 > need else need
+
+
+@njit(cache=True)
+def inertial_squeeze(points: np.ndarray, centre: np.ndarray, mass: float, accel: np.ndarray, mu: float,
+                     margin_target: float) -> float:
+    """`squeeze_for_wrench` of the wrench `object_wrench` (``m (a - g)``, no torque) of an object of
+    ``mass`` (kg) accelerating at ``accel`` (3,) (m/s^2), held at the contact ``points`` (n, 3), n >= 1,
+    around ``centre`` (3,) with the contact normals towards it: the grasp matrix, the wrench, the
+    balancing forces and the cones in one compiled pass (the numbers of the separate calls)."""
+    w = np.zeros(6)
+    for i in range(3):
+        w[i] = mass * (accel[i] - GRAVITY[i])
+    normals = np.empty_like(points)
+    for k in range(points.shape[0]):
+        for r in range(3):
+            normals[k, r] = centre[r] - points[k, r]
+    return _squeeze_for_wrench(_grasp_matrix(points, centre), w, normals, mu, margin_target)
 
 
 def grip_weights(fingers: tuple[str, ...] | list[str]) -> np.ndarray:

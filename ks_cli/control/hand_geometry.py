@@ -78,7 +78,7 @@ class HandGeometry:
     def __post_init__(self) -> None:
         # every link of all chains (finger order), stacked: rot, rot @ K, rot @ K^2 (Rodrigues:
         # R(a) = rot (I + sin a K + (1 - cos a) K^2)), the offset, actuator, coupling, finger and
-        # axis; and the links by depth with their parents (the chains walked level by level)
+        # axis, and each link's parent link (-1: the palm)
         links = [(f, j, link) for f, chain in enumerate(self.chains) for j, link in enumerate(chain)]
         rot, rk, rk2 = [], [], []
         for _, _, link in links:
@@ -88,10 +88,6 @@ class HandGeometry:
             rk.append(link.rot @ K)
             rk2.append(link.rot @ K @ K)
         start = np.cumsum([0] + [len(c) for c in self.chains])
-        levels = []
-        for depth in range(max(len(c) for c in self.chains)):
-            idx = [int(start[f]) + depth for f, c in enumerate(self.chains) if len(c) > depth]
-            levels.append((np.array(idx, dtype=int), np.array(idx, dtype=int) - 1))
         consts = _LinkConsts(
             rot=np.array(rot), rk=np.array(rk), rk2=np.array(rk2),
             pos=np.array([link.pos for _, _, link in links], dtype=float),
@@ -99,13 +95,15 @@ class HandGeometry:
             coeff=np.array([link.coeff for _, _, link in links], dtype=float),
             finger=np.array([f for f, _, _ in links], dtype=int),
             axis=np.array([link.axis for _, _, link in links], dtype=float),
-            levels=tuple(levels), last=start[1:] - 1)
+            parent=np.array([int(start[f]) + j - 1 if j else -1 for f, j, _ in links], dtype=int),
+            last=start[1:] - 1)
         object.__setattr__(self, "link_consts", consts)
 
 
 @dataclass(frozen=True)
 class _LinkConsts:
-    """The constants of `_link_frames` and `_tip_jacobian`, stacked over the L links (finger order)."""
+    """The constants of `ks_cli.control.kinematics`' chain kernels, stacked over the L links (finger
+    order); ``parent`` is each link's parent link (-1: the palm)."""
 
     rot: np.ndarray
     rk: np.ndarray
@@ -115,7 +113,7 @@ class _LinkConsts:
     coeff: np.ndarray
     finger: np.ndarray
     axis: np.ndarray
-    levels: tuple
+    parent: np.ndarray
     last: np.ndarray
 
 

@@ -1,12 +1,14 @@
 """Forward kinematics of the simulated hand (link and pad frames, the pad-point Jacobian) and
-the arm + mount + hand chain, pure numpy (no MuJoCo).
+the arm + mount + hand chain, numpy and numba (no MuJoCo).
 
 The hand's links, pads and mount come from `ks_cli.control.hand_geometry` (frames and finger
 order are described there), the arm's from `ks_cli.control.arm_kinematics`; the MJCF model
 (`ks_cli.sim.robot`) is generated from the same numbers, so the simulation and these functions
 agree to rounding (tested to < 1e-6 m). `fingertip_frames_jacobian` is the per-step pass of the
-current law (`ks_cli.control.current_law`): the chains walked level by level with stacked
-products, the same IEEE operations per link as a chain-by-chain loop.
+current law (`ks_cli.control.current_law`): the chains walked link by link in compiled kernels
+(`_chain_poses`, `_pad_points`, `_pad_jacobian`) whose products are BLAS's gemv and gemm, as
+numpy's ``@``: the numbers of the stacked numpy products they replaced, bit for bit
+(`tests/test_step_kernels.py`).
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
 from ks_cli.config import HandConfig
 from ks_cli.control.arm_kinematics import (  # noqa: F401  (the arm's names, re-exported for older imports)
@@ -41,27 +44,37 @@ def _check_theta(hand: HandConfig, theta: np.ndarray) -> np.ndarray:
 
 def _link_frames(geom: HandGeometry, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Rotations (L, 3, 3) and origins (L, 3) of every link in the palm frame (all chains, finger
-    order), joint angles applied: the chains walked level by level, each level one stacked
-    product (the same IEEE operations per link as the chain-by-chain loop ``p += R @ pos;
-    R = R @ R_joint``)."""
+    order), joint angles applied (`_chain_poses`)."""
     c = geom.link_consts
-    a = (c.coeff * theta[c.actuator]).tolist()
-    s = np.array([math.sin(x) for x in a])[:, None, None]
-    cm = np.array([1.0 - math.cos(x) for x in a])[:, None, None]
-    local = c.rot + s * c.rk + cm * c.rk2
-    R = np.empty_like(local)
-    p = np.empty((len(a), 3))
-    for depth, (idx, parent) in enumerate(c.levels):
-        if depth == 0:   # the palm frame is the identity: I @ x is x (0 + x turns a -0 offset into +0)
-            p[idx] = c.pos[idx] + 0.0
-            R[idx] = local[idx]
-        elif len(idx) == 1:   # a level of one link (the thumb's third): the 2-d products, cheaper
-            i, j = int(idx[0]), int(parent[0])
-            p[i] = p[j] + R[j] @ c.pos[i]
-            R[i] = R[j] @ local[i]
+    return _chain_poses(np.ascontiguousarray(theta, dtype=float), c.coeff, c.actuator, c.rot, c.rk, c.rk2, c.pos,
+                        c.parent)
+
+
+@njit(cache=True)
+def _chain_poses(theta: np.ndarray, coeff: np.ndarray, actuator: np.ndarray, rot: np.ndarray, rk: np.ndarray,
+                 rk2: np.ndarray, pos: np.ndarray, parent: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The chains walked link by link (finger order; ``parent`` -1: the palm, whose frame is the
+    identity): ``p = p_parent + R_parent @ pos``, ``R = R_parent @ (rot + sin a rot K + (1 - cos a)
+    rot K^2)`` with ``a = coeff theta[actuator]`` (Rodrigues; ``rk``, ``rk2`` = rot K, rot K^2). The
+    products are BLAS's gemv and gemm, as numpy's ``@``."""
+    L = coeff.shape[0]
+    R = np.empty((L, 3, 3))
+    p = np.empty((L, 3))
+    local = np.empty((3, 3))
+    for link in range(L):
+        a = coeff[link] * theta[actuator[link]]
+        s, cm = math.sin(a), 1.0 - math.cos(a)
+        for i in range(3):
+            for j in range(3):
+                local[i, j] = rot[link, i, j] + s * rk[link, i, j] + cm * rk2[link, i, j]
+        up = parent[link]
+        if up < 0:   # I @ x is x (0 + x turns a -0 offset into +0)
+            for i in range(3):
+                p[link, i] = pos[link, i] + 0.0
+            R[link] = local
         else:
-            p[idx] = p[parent] + np.matmul(R[parent], c.pos[idx][:, :, None])[:, :, 0]
-            R[idx] = np.matmul(R[parent], local[idx])
+            p[link] = p[up] + np.dot(R[up], pos[link])
+            R[link] = np.dot(R[up], local)
     return R, p
 
 
@@ -96,8 +109,16 @@ def fingertip_frames(hand: HandConfig, theta: np.ndarray, geom: HandGeometry | N
 
 def _tips(geom: HandGeometry, R: np.ndarray, p: np.ndarray) -> np.ndarray:
     """Pad points (5, 3) in the palm frame from the link frames."""
-    last = geom.link_consts.last
-    return np.matmul(R[last], geom.pad_point[:, :, None])[:, :, 0] + p[last]
+    return _pad_points(R, p, geom.link_consts.last, geom.pad_point)
+
+
+@njit(cache=True)
+def _pad_points(R: np.ndarray, p: np.ndarray, last: np.ndarray, pad_point: np.ndarray) -> np.ndarray:
+    """``R_last @ pad_point + p_last`` per finger (5, 3): the pad points of the chains' last links."""
+    out = np.empty((last.shape[0], 3))
+    for f in range(last.shape[0]):
+        out[f] = np.dot(R[last[f]], pad_point[f]) + p[last[f]]
+    return out
 
 
 def _tip_frames(geom: HandGeometry, R: np.ndarray, p: np.ndarray, tips: np.ndarray) -> np.ndarray:
@@ -150,18 +171,29 @@ def fingertip_frames_jacobian(hand: HandConfig, theta: np.ndarray,
 
 
 def _tip_jacobian(geom: HandGeometry, R: np.ndarray, p: np.ndarray, tips: np.ndarray, n_joints: int) -> np.ndarray:
-    """The pad-point Jacobian (5, 3, J) from the link frames: every link's column ``w x (p - o)``
-    at once (stacked products, element-wise cross), summed into its actuator in link order."""
+    """The pad-point Jacobian (5, 3, J) from the link frames (`_pad_jacobian`)."""
     c = geom.link_consts
-    w = np.einsum("lij,lj->li", R, c.axis)
-    d = tips[c.finger] - p
-    cols = np.empty_like(w)   # np.cross(w, d), its arithmetic written out (np.cross's overhead dominates)
-    cols[:, 0] = w[:, 1] * d[:, 2] - w[:, 2] * d[:, 1]
-    cols[:, 1] = w[:, 2] * d[:, 0] - w[:, 0] * d[:, 2]
-    cols[:, 2] = w[:, 0] * d[:, 1] - w[:, 1] * d[:, 0]
-    J = np.zeros((len(tips), n_joints, 3))
-    np.add.at(J, (c.finger, c.actuator), c.coeff[:, None] * cols)   # unbuffered: in link order, as a loop adds
-    return J.transpose(0, 2, 1).copy()
+    return _pad_jacobian(R, p, tips, c.axis, c.finger, c.actuator, c.coeff, n_joints)
+
+
+@njit(cache=True)
+def _pad_jacobian(R: np.ndarray, p: np.ndarray, tips: np.ndarray, axis: np.ndarray, finger: np.ndarray,
+                  actuator: np.ndarray, coeff: np.ndarray, n_joints: int) -> np.ndarray:
+    """Every link's column ``coeff (w x (tip - o))`` (``w = R axis``, the joint axis in the palm
+    frame; ``o`` the link's origin), added into its finger's actuator column in link order."""
+    J = np.zeros((tips.shape[0], 3, n_joints))
+    for link in range(coeff.shape[0]):
+        w0, w1, w2 = 0.0, 0.0, 0.0
+        for j in range(3):
+            w0 += R[link, 0, j] * axis[link, j]
+            w1 += R[link, 1, j] * axis[link, j]
+            w2 += R[link, 2, j] * axis[link, j]
+        f, a, k = finger[link], actuator[link], coeff[link]
+        d0, d1, d2 = tips[f, 0] - p[link, 0], tips[f, 1] - p[link, 1], tips[f, 2] - p[link, 2]
+        J[f, 0, a] += k * (w1 * d2 - w2 * d1)
+        J[f, 1, a] += k * (w2 * d0 - w0 * d2)
+        J[f, 2, a] += k * (w0 * d1 - w1 * d0)
+    return J
 
 
 def tcp_in_palm(hand: HandConfig, geom: HandGeometry | None = None) -> np.ndarray:

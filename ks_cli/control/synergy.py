@@ -23,9 +23,7 @@ from numba import njit
 from ks_cli.control.grasp import (
     GripRegulator,
     RegulatorConfig,
-    grasp_matrix,
-    object_wrench,
-    squeeze_for_wrench,
+    inertial_squeeze,
     to_contact_frames,
 )
 from ks_cli.control.mapping import GraspMapping, joint_posture
@@ -366,9 +364,13 @@ def wrench_need(pad_pos: np.ndarray, centre_est: np.ndarray, prior: ObjectPrior,
                 margin_target: float) -> float:
     """Normal force per contact (N) that the object's weight and inertia need (pinv(G) w), from
     sensed data only: pads by forward kinematics, the estimated object centre, the class's
-    nominal mass and friction."""
-    pads = np.asarray(pad_pos, dtype=float)
-    c = np.asarray(centre_est, dtype=float)
-    G = grasp_matrix(pads, c)
-    w = object_wrench(prior.mass, accel)
-    return squeeze_for_wrench(G, w, c[None, :] - pads, prior.friction, margin_target)
+    nominal mass and friction (`ks_cli.control.grasp.inertial_squeeze`)."""
+    pads = np.ascontiguousarray(pad_pos, dtype=float).reshape(-1, 3)
+    if pads.shape[0] == 0:
+        return 0.0
+    a = _NO_ACCEL if accel is None else np.ascontiguousarray(accel, dtype=float).reshape(3)
+    return inertial_squeeze(pads, np.ascontiguousarray(centre_est, dtype=float).reshape(3), float(prior.mass), a,
+                            float(prior.friction), float(margin_target))
+
+
+_NO_ACCEL = np.zeros(3)

@@ -53,6 +53,7 @@ class Monitors:
         self._checks = 0
         self._v_prev: tuple[float, np.ndarray] | None = None
         self._held_out: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None   # held_contact_state's outputs
+        self._views: tuple | None = None   # its inputs, views of MuJoCo's buffers (`_held_views`)
         self.peak_force_hold = 0.0      # N, filtered pair force up to the release (grasp, hold, place)
         self.peak_force_release = 0.0   # N, from the release on (the object meets its receptacle)
 
@@ -83,7 +84,7 @@ class Monitors:
         contacts (5,)) of the five pads and ``pair_force`` the object's largest total contact force
         with one other geom (`ks_cli.sim.contact_sensors.ContactSensors`), both at this state."""
         env = self.env
-        m, d = env.model, env.data
+        d = env.data
         force = self.breakage.update(pair_force, float(d.time))
         if phase in RELEASE_PHASES:
             self.peak_force_release = max(self.peak_force_release, force)
@@ -98,18 +99,18 @@ class Monitors:
         if not self.holding:
             return
         gi = self.grasp_pads
-        og = env.obj_geom
         n = gi.shape[0]
         if self._held_out is None or self._held_out[0].shape[0] != n:
             self._held_out = (np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3)))
         true, normals, points = self._held_out
+        if self._views is None:
+            self._views = self._held_views()
+        geom_xpos, pad_geoms, R_obj, c_obj, gtype, size, obj_pos, mu, R_palm, p_palm = self._views
         # the true contact frames at the pads (the object's surface normal at each contact point), the
         # friction margins with the object's true friction, and how far the object moved in the palm
         least_margin, slipping, moved = held_contact_state(
-            pads[0], pads[1], gi, d.geom_xpos[env.h.rows.pad_geoms], d.geom_xmat[og].reshape(3, 3), d.geom_xpos[og],
-            int(m.geom_type[og]), m.geom_size[og], d.xpos[env.obj_body], spec.friction,
-            d.site_xmat[env.h.palm_site].reshape(3, 3), d.site_xpos[env.h.palm_site], self.obj_in_palm,
-            true, normals, points)
+            pads[0], pads[1], gi, geom_xpos[pad_geoms], R_obj, c_obj, gtype, size, obj_pos, mu, R_palm, p_palm,
+            self.obj_in_palm, true, normals, points)
         if math.isfinite(least_margin):
             self.margins.append(least_margin)
         if slipping and not self._slipping:
@@ -124,6 +125,16 @@ class Monitors:
             self.dropped = True
             raise EpisodeFailure("dropped", f"{env.scene.object_name} dropped during '{phase}' at t = {d.time:.2f} s "
                                  f"(moved {moved * 100:.1f} cm in the hand)")
+
+    def _held_views(self) -> tuple:
+        """The simulator's quantities `held_contact_state` reads, as views of MuJoCo's buffers (made once:
+        they follow the state as MuJoCo writes it): the geoms' positions and the pads' rows, the object
+        geom's rotation, centre, type and size, the body's position, the true friction, the palm's pose."""
+        env = self.env
+        m, d, og, palm = env.model, env.data, env.obj_geom, env.h.palm_site
+        return (d.geom_xpos, env.h.rows.pad_geoms, d.geom_xmat[og].reshape(3, 3), d.geom_xpos[og],
+                int(m.geom_type[og]), m.geom_size[og], d.xpos[env.obj_body], float(env.scene.object_spec.friction),
+                d.site_xmat[palm].reshape(3, 3), d.site_xpos[palm])
 
     def _least_grip(self, normals: np.ndarray, points: np.ndarray) -> float:
         """The least grip (N) that holds the object's true load now: the balancing contact forces

@@ -37,6 +37,7 @@ from ks_cli.control.synergy import (
 from ks_cli.sim.env import Command, EpisodeFailure, Observation
 from ks_cli.tasks.plan import PHASES
 from ks_cli.tasks.task_config import TaskConfig
+from ks_cli.transforms import frame_point
 
 IK_SETTLED = 1e-6   # rad: a DLS step that moves no joint by more than this has converged
 
@@ -125,13 +126,13 @@ class ControlStep:
 
     def grasped(self, obj_in_palm: np.ndarray) -> None:
         """From now on the object's centre is carried by the palm at ``obj_in_palm`` (palm frame)."""
-        self.obj_in_palm = obj_in_palm
+        self.obj_in_palm = np.ascontiguousarray(obj_in_palm, dtype=float)
 
     def object_centre(self, obs: Observation) -> np.ndarray:
         """The perceived centre until the grasp, then the grasp centre carried by the palm (FK)."""
         if self.obj_in_palm is None:
             return self.obj_est
-        return obs.palm_pos + obs.palm_rot @ self.obj_in_palm
+        return frame_point(obs.palm_pos, obs.palm_rot, self.obj_in_palm)
 
     def sensed_contacts(self, obs: Observation, centre: np.ndarray | None = None) -> np.ndarray:
         """The grasping pads' readings in estimated contact frames ``[F_n, |F_t|, 0]`` (n, 3)
