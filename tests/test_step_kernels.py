@@ -260,3 +260,18 @@ def test_frame_point_is_numpys_product() -> None:
         buf[:] = rng.normal(size=12)
         p, R, x = buf[:3], buf[3:].reshape(3, 3), rng.normal(size=3) * 0.05
         np.testing.assert_allclose(frame_point(p, R, x), p + R @ x, **LIBRARY_TOL)
+
+
+def test_the_closing_direction_kernels_equal_the_numpy_forms() -> None:
+    """`_without_closing` (``e - ((e - e_g) . de) de``, to the libraries' round-off: a BLAS dot) and
+    `_along` (``e + de c``, bit for bit; ``e - de c`` is ``_along(e, de, -c)`` exactly)."""
+    from ks_cli.control.synergy import _along, _without_closing
+
+    rng = np.random.default_rng(11)
+    for _ in range(300):
+        k = int(rng.integers(1, 6))
+        e, e_g, de = rng.normal(size=k), rng.normal(size=k), rng.normal(size=k)
+        c = float(rng.normal() * 10.0 ** rng.integers(-4, 2))
+        np.testing.assert_allclose(_without_closing(e, e_g, de), e - float(np.dot(e - e_g, de)) * de, **LIBRARY_TOL)
+        np.testing.assert_array_equal(_along(e, de, c), e + de * c)
+        np.testing.assert_array_equal(_along(e, de, -c), e - de * c)

@@ -177,6 +177,19 @@ def interp_rows(x: float, xp: np.ndarray, fp: np.ndarray) -> np.ndarray:
     return fp[j] + u * (fp[j + 1] - fp[j])
 
 
+@njit(cache=True)
+def _without_closing(e: np.ndarray, e_grasp: np.ndarray, de: np.ndarray) -> np.ndarray:
+    """``e - ((e - e_g) . de) de``: the synergy coefficients without their component along the closing
+    direction ``de`` relative to the grasp e_g (the product is BLAS's ddot, as numpy's)."""
+    return e - np.dot(e - e_grasp, de) * de
+
+
+@njit(cache=True)
+def _along(e: np.ndarray, de: np.ndarray, c: float) -> np.ndarray:
+    """``e + de c``: ``e`` moved by ``c`` along ``de`` (``e - de c`` is ``_along(e, de, -c)``, the same bits)."""
+    return e + de * c
+
+
 @dataclass(frozen=True)
 class ObjectPrior:
     """Nominal class priors the controller may use (not the episode's true values)."""
@@ -232,8 +245,11 @@ class SynergyController:
         """The joint angles (J,) of synergy coefficients ``e`` (k,) (`ks_cli.control.mapping.posture`)."""
         return joint_posture(e, self._E, self._theta0, self.lower, self.upper)
 
-    def squeeze_e(self, s: float) -> np.ndarray:
-        return self.mapping.squeeze_direction * (s / max(self.mapping.aperture_rate, 1e-9))
+    def squeezed(self, e: np.ndarray, s: float) -> np.ndarray:
+        """The synergy coefficients ``e`` (k,) squeezed by the amplitude ``s`` (m): ``e + de s / a``
+        along the closing direction ``de``, ``a`` the aperture rate (m of closure per synergy unit);
+        ``s`` < 0 takes a squeeze back out."""
+        return _along(e, self.mapping.squeeze_direction, s / max(self.mapping.aperture_rate, 1e-9))
 
     # ------------------------------------------------------------------ the policy's switches
     def set_mode(self, mode: str, *, pour_force: float | None = None) -> None:
@@ -254,7 +270,7 @@ class SynergyController:
         """Start the release: the squeeze and the posture it fades from (`release_step`)."""
         self.mode = "release"
         s0 = self.s
-        self._release0 = (s0, self.e_cmd - self.squeeze_e(s0))
+        self._release0 = (s0, self.squeezed(self.e_cmd, -s0))
 
     def release_step(self, u: float) -> None:
         """Release progress ``u`` in [0, 1]: the squeeze faded to ``s0 (1 - u)``, the posture moved
@@ -298,8 +314,7 @@ class SynergyController:
         if tactile and mode in ("grip", "hold", "pour"):
             # the regulator owns the closing direction de; the reference drives the rest of the
             # synergy space (its own squeeze along de would fight the force regulation)
-            de = self.mapping.squeeze_direction
-            e_base = e_base - float(np.dot(e_base - self.mapping.e_grasp, de)) * de
+            e_base = _without_closing(e_base, self.mapping.e_grasp, self.mapping.squeeze_direction)
             f_w = wrench_need if (mode != "grip" or self.loads_at_grip) else 0.0
             if mode == "pour":
                 f_w = max(f_w, self.pour_force)
@@ -310,7 +325,7 @@ class SynergyController:
                 s = self.regulator.update(contact, self.dt, f_wrench=f_w, grip=self.grip_w)
             self.s = float(min(max(s, -0.01), self.s_max))
             self.regulator.set_squeeze(self.s)
-        e = e_base + self.squeeze_e(self.s) if mode in ("grip", "hold", "pour", "release", "fixed") else e_base
+        e = self.squeezed(e_base, self.s) if mode in ("grip", "hold", "pour", "release", "fixed") else e_base
         self.e_cmd = e
         self.theta_cmd = self.posture(e)
         return self.theta_cmd

@@ -205,7 +205,7 @@ class ControlStep:
             # force loop took over, so that the soft position loop does not hold the fingers where they
             # first touched: an object that rolls or relaxes in the pinch is followed, not let go
             s_ref = ctrl.s if self._s_onset is None else self._s_onset
-            surface = ctrl.posture(ctrl.e_cmd - ctrl.squeeze_e(s_ref))
+            surface = ctrl.posture(ctrl.squeezed(ctrl.e_cmd, -s_ref))
             # the soft position loop holds the posture the encoders read when the force loop took
             # over (plus the reference's later changes, e.g. the manipulation via-point), not the
             # planned surface posture: a perceived size off by a millimetre would otherwise hide a
