@@ -20,3 +20,12 @@ def assert_cell_counts(cell: dict[str, Any], lo: int, hi: int) -> None:
             fails[t["failure"]] = fails.get(t["failure"], 0) + 1
     assert cell["failures"] == dict(sorted(fails.items()))
     assert cell["wilson"] == [round(x, 3) for x in wilson_interval(cell["successes"], cell["n"])]
+
+
+def find_cell(cells: list[dict[str, Any]], **fields: Any) -> dict[str, Any]:
+    """The one cell of a study's ``cells`` whose entries equal ``fields`` (a field given as None is not
+    checked); fails unless exactly one matches."""
+    want = {k: v for k, v in fields.items() if v is not None}
+    found = [c for c in cells if all(c.get(k) == v for k, v in want.items())]
+    assert len(found) == 1, (want, len(found))
+    return found[0]

@@ -7,7 +7,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from study_files import assert_cell_counts
+from study_files import assert_cell_counts, find_cell
 
 from ks_cli.config import load_hand
 from ks_cli.studies.regression import load_regression, record_disagreements, trial_record
@@ -27,12 +27,8 @@ def _file(name: str) -> dict:
 
 def _cell(rep: dict, split: str, arm: str, severity: float, *, squeeze_mm: float | None = None,
           regulation: str | None = None, condition: str | None = None) -> dict:
-    found = [c for c in rep["cells"] if c["split"] == split and c["arm"] == arm and c["severity"] == severity
-             and (squeeze_mm is None or c.get("squeeze_mm") == squeeze_mm)
-             and (regulation is None or c.get("regulation") == regulation)
-             and (condition is None or c["condition"] == condition)]
-    assert len(found) == 1, (split, arm, severity, squeeze_mm, regulation, condition)
-    return found[0]
+    return find_cell(rep["cells"], split=split, arm=arm, severity=severity, squeeze_mm=squeeze_mm,
+                     regulation=regulation, condition=condition)
 
 
 @pytest.mark.parametrize("name", STUDIES)

@@ -9,6 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from study_files import find_cell
 
 from ks_cli.studies.least_grip import annotate_least_grip, ladder_rungs, least_holding_grips
 from ks_cli.studies.regression import load_regression
@@ -123,10 +124,9 @@ def _file(name: str = "least-grip") -> dict:
 def _ladder_cell(cells: list[dict], severity: float, target: float | None) -> dict:
     """The one cell of a ladder study at ``severity``: the band regulator's rung at ``target`` (N), or
     the slip-aware arm (``target`` None)."""
-    found = [c for c in cells if c["severity"] == severity and (
-        c["regulation"] == "slip" if target is None else c["regulation"] == "band" and c["band_n"] == [target, target])]
-    assert len(found) == 1
-    return found[0]
+    if target is None:
+        return find_cell(cells, severity=severity, regulation="slip")
+    return find_cell(cells, severity=severity, regulation="band", band_n=[target, target])
 
 
 @pytest.mark.parametrize("name", LADDERS)
@@ -211,10 +211,9 @@ def test_the_report_ladder_findings_the_docs_report():
     held, n = get(0.2, 0.175)["least_grip_oracle"]
     assert n == 200 and held < 0.95 * n
     for study, sev in (("soft-produce", 1.0), ("wet-soft-produce", 0.2), ("wet-soft-produce", 0.3)):
-        band = [c for c in _file(study)["cells"] if c["split"] == "report" and c.get("regulation") == "band"
-                and c["severity"] == sev]
-        assert len(band) == 1 and band[0]["band_n"] == [0.175, 0.175]
-        assert band[0]["trials"] == get(sev, 0.175)["trials"], (study, sev)
+        band = find_cell(_file(study)["cells"], split="report", regulation="band", severity=sev)
+        assert band["band_n"] == [0.175, 0.175]
+        assert band["trials"] == get(sev, 0.175)["trials"], (study, sev)
 
 
 #: the cells whose first seed the slow test reruns: (severity, band, regulation) per shipped ladder (the
