@@ -84,11 +84,11 @@ class CurrentLaw:
                          "logistic": expit}[m.activation]
 
     def network_currents(self, features: np.ndarray) -> np.ndarray:
-        """The network's currents (J,) for one feature row: its forward pass, the same numbers as
-        ``network.predict`` without scikit-learn's per-call overhead in the loop. The affine layers
-        are compiled (`_input_layer`, `_affine`, `_output_layer`: BLAS's gemv, as numpy's ``@``); the
-        activation between them is numpy's own (its vectorised ``tanh`` rounds differently from the
-        C library's)."""
+        """The network's currents (J,) for one feature row: its forward pass, ``network.predict``'s
+        numbers without scikit-learn's per-call overhead in the loop. The affine layers are compiled
+        (`_input_layer`, `_affine`, `_output_layer`: BLAS's gemv, the routine numpy's ``@`` calls); the
+        activation between them is numpy's or SciPy's own, as scikit-learn's (numpy's vectorised
+        ``tanh`` rounds differently from the C library's)."""
         net = self.network
         if self._layers is None:
             return np.asarray(net.predict(np.asarray(features, dtype=float).reshape(1, -1)), dtype=float)[0]

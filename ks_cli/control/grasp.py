@@ -93,8 +93,9 @@ def balancing_forces(G: np.ndarray, wrench: np.ndarray, rcond: float = 1e-6) -> 
 
     The pseudo-inverse is ``np.linalg.pinv``'s own steps for one real matrix (thin SVD, singular
     values at most ``rcond`` times the largest dropped, ``V diag(1/s) U^T``), compiled (`_pinv_apply`):
-    the same numbers, as the SVD and the products are the same LAPACK and BLAS calls, without
-    numpy's checks for stacks and complex input, which cost more than the SVD of a 6 x 3n G."""
+    the SVD and the products are the LAPACK and BLAS routines numpy calls (numpy's numbers on the
+    locked stack, docs/simulation.md "Speed of the control step"), without numpy's checks for stacks
+    and complex input, which cost more than the SVD of a 6 x 3n G."""
     G = np.ascontiguousarray(G, dtype=float)
     if G.size == 0:   # no contacts: no forces (as pinv of an empty matrix)
         return np.zeros((0, 3))
@@ -194,6 +195,7 @@ def squeeze_for_wrench(G: np.ndarray, wrench: np.ndarray, normals: np.ndarray, m
     The balancing forces ``pinv(G) w`` are split into normal and tangential parts at each
     contact; the internal squeeze adds normal force until every contact reaches
     ``margin_target`` (a grasp whose squeeze is shared equally along the synergy direction).
+    No contacts need no force (0).
     """
     G = np.ascontiguousarray(G, dtype=float)
     if G.size == 0:
@@ -210,9 +212,9 @@ def _squeeze_for_wrench(G: np.ndarray, w: np.ndarray, normals: np.ndarray, mu: f
     cf = to_contact_frames(_pinv_apply(G, w, 1e-6).reshape(-1, 3), normals)
     den = mu * (1.0 - margin_target)
     need = cf[0, 1] / den - cf[0, 0]
-    for i in range(1, cf.shape[0]):   # np.max: NaN wins
+    for i in range(1, cf.shape[0]):
         v = cf[i, 1] / den - cf[i, 0]
-        if v > need or math.isnan(v):
+        if math.isnan(v) or v > need:   # as np.max: a NaN wins
             need = v if not math.isnan(need) else need
     return 0.0 if 0.0 > need else need
 
@@ -223,7 +225,7 @@ def inertial_squeeze(points: np.ndarray, centre: np.ndarray, mass: float, accel:
     """`squeeze_for_wrench` of the wrench `object_wrench` (``m (a - g)``, no torque) of an object of
     ``mass`` (kg) accelerating at ``accel`` (3,) (m/s^2), held at the contact ``points`` (n, 3), n >= 1,
     around ``centre`` (3,) with the contact normals towards it: the grasp matrix, the wrench, the
-    balancing forces and the cones in one compiled pass (the numbers of the separate calls)."""
+    balancing forces and the cones in one compiled pass (`squeeze_for_wrench`'s numbers)."""
     w = np.zeros(6)
     for i in range(3):
         w[i] = mass * (accel[i] - GRAVITY[i])

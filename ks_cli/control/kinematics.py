@@ -7,8 +7,9 @@ order are described there), the arm's from `ks_cli.control.arm_kinematics`; the 
 agree to rounding (tested to < 1e-6 m). `fingertip_frames_jacobian` is the per-step pass of the
 current law (`ks_cli.control.current_law`): the chains walked link by link in compiled kernels
 (`_chain_poses`, `_pad_points`, `_pad_jacobian`) whose products are BLAS's gemv and gemm, as
-numpy's ``@``: the numbers of the stacked numpy products they replaced, bit for bit
-(`tests/test_step_kernels.py`).
+numpy's ``@``: the numbers of the stacked numpy products they replaced (bit for bit on the locked
+stack; `tests/test_step_kernels.py` holds them to round-off, docs/simulation.md "Speed of the
+control step").
 """
 
 from __future__ import annotations

@@ -375,11 +375,14 @@ def sensed_load(tactile: np.ndarray, pad_rot: np.ndarray, idx: np.ndarray) -> np
     return out
 
 
+_NO_ACCEL = np.zeros(3)   # wrench_need without a commanded acceleration: the weight alone
+
+
 def wrench_need(pad_pos: np.ndarray, centre_est: np.ndarray, prior: ObjectPrior, accel: np.ndarray | None,
                 margin_target: float) -> float:
     """Normal force per contact (N) that the object's weight and inertia need (pinv(G) w), from
     sensed data only: pads by forward kinematics, the estimated object centre, the class's
-    nominal mass and friction (`ks_cli.control.grasp.inertial_squeeze`)."""
+    nominal mass and friction (`ks_cli.control.grasp.inertial_squeeze`); no pads: 0."""
     pads = np.ascontiguousarray(pad_pos, dtype=float).reshape(-1, 3)
     if pads.shape[0] == 0:
         return 0.0
@@ -387,5 +390,3 @@ def wrench_need(pad_pos: np.ndarray, centre_est: np.ndarray, prior: ObjectPrior,
     return inertial_squeeze(pads, np.ascontiguousarray(centre_est, dtype=float).reshape(3), float(prior.mass), a,
                             float(prior.friction), float(margin_target))
 
-
-_NO_ACCEL = np.zeros(3)
