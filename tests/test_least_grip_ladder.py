@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 from study_files import find_cell
 
-from ks_cli.studies.least_grip import annotate_least_grip, ladder_rungs, least_holding_grips
+from ks_cli.studies.least_grip import annotate_least_grip, ladder_efficiency, ladder_rungs, least_holding_grips
 from ks_cli.studies.regression import load_regression
 from ks_cli.studies.tables import TABLES, markers
 
@@ -197,7 +197,9 @@ def test_the_report_ladder_findings_the_docs_report():
     >= 95 % of the dry berries (Wilson lower bound >= 0.9, none crushed) within 1.5 times the least
     holding grip, and 0.2 N holds more at above 1.5; on the wet berries no constant target meets both
     targets, and at mu 0.2 the hindsight ceiling is below 95 %. Its 0.175 N rungs are the soft-produce
-    and wet-soft-produce studies' band cells, record for record."""
+    and wet-soft-produce studies' band cells, record for record. Those studies' slip-aware cells, on the
+    same seeds and berries, grip about 2 times the least holding grip: 2.10 dry, 1.97 at mu 0.3 (where it
+    holds 191), 1.67 at mu 0.2 - no touch arm meets both targets on the wet berries."""
     cells = _file("least-grip-report")["cells"]
     def get(severity: float, target: float) -> dict:
         return _ladder_cell(cells, severity, target)
@@ -214,6 +216,12 @@ def test_the_report_ladder_findings_the_docs_report():
         band = find_cell(_file(study)["cells"], split="report", regulation="band", severity=sev)
         assert band["band_n"] == [0.175, 0.175]
         assert band["trials"] == get(sev, 0.175)["trials"], (study, sev)
+    for (study, sev), (eff, held) in {("soft-produce", 1.0): (2.10, 197), ("wet-soft-produce", 0.3): (1.97, 191),
+                                      ("wet-soft-produce", 0.2): (1.67, 144)}.items():
+        slip = find_cell(_file(study)["cells"], split="report", regulation="slip", severity=sev)
+        rungs = sorted((c["band_n"][0], c["trials"]) for c in cells if c["severity"] == sev and c["regulation"] == "band")
+        got, n = ladder_efficiency(slip["trials"], least_holding_grips(rungs))
+        assert slip["successes"] == held and n >= held - 1 and got == pytest.approx(eff, abs=0.005), (study, sev, got)
 
 
 #: the cells whose first seed the slow test reruns: (severity, band, regulation) per shipped ladder (the

@@ -82,6 +82,15 @@ def least_holding_grips(ladder: Sequence[tuple[float, Sequence[dict[str, Any]]]]
     return least
 
 
+def ladder_efficiency(trials: Sequence[dict[str, Any]], least: dict[int, tuple[float, float]]) -> tuple[float | None, int]:
+    """The mean over ``trials``' successful ones whose seed some rung held (``least``, `least_holding_grips`)
+    of the trial's mean grip over that seed's least holding grip, and how many trials it averages (the
+    mean None when none qualifies)."""
+    ratios = [float(t["grip_force_mean"]) / least[int(t["seed"])][1] for t in trials
+              if t["success"] and int(t["seed"]) in least and least[int(t["seed"])][1] > 0.0]
+    return (sum(ratios) / len(ratios) if ratios else None), len(ratios)
+
+
 def annotate_least_grip(cells: Sequence[dict[str, Any]], trials: Sequence[Sequence[dict[str, Any]]]
                         ) -> list[dict[str, Any]]:
     """``cells`` (summaries, `ks_cli.studies.cells.cell_summary`) with the ladder's fields (module
@@ -93,13 +102,12 @@ def annotate_least_grip(cells: Sequence[dict[str, Any]], trials: Sequence[Sequen
         least = least_holding_grips([(target, trials[i]) for target, i in rungs])
         seeds = {int(t["seed"]) for _, i in rungs for t in trials[i]}
         for i in ladder_members(cells, ladder, ladders):
-            ratios = [float(t["grip_force_mean"]) / least[int(t["seed"])][1] for t in trials[i]
-                      if t["success"] and int(t["seed"]) in least and least[int(t["seed"])][1] > 0.0]
-            out[i]["least_grip_efficiency"] = round(sum(ratios) / len(ratios), 4) if ratios else None
-            out[i]["least_grip_n"] = len(ratios)
+            eff, n = ladder_efficiency(trials[i], least)
+            out[i]["least_grip_efficiency"] = round(eff, 4) if eff is not None else None
+            out[i]["least_grip_n"] = n
             out[i]["least_grip_oracle"] = [len(least), len(seeds)]
     return out
 
 
-__all__ = ["annotate_least_grip", "is_rung", "ladder_members", "ladder_of", "ladder_rungs", "least_holding_grips",
-           "setting_of", "shares_setting"]
+__all__ = ["annotate_least_grip", "is_rung", "ladder_efficiency", "ladder_members", "ladder_of", "ladder_rungs",
+           "least_holding_grips", "setting_of", "shares_setting"]
