@@ -75,10 +75,10 @@ def test_opposing_share_goes_to_the_touching_pads():
 
 
 @pytest.mark.parametrize("layers, activation", [((8,), "tanh"), ((8, 6), "relu"), ((8,), "logistic"),
-                                               ((6, 6, 6), "tanh"), ((8,), "identity")])
+                                               ((6, 6, 6), "tanh"), ((8,), "identity"), ((), "identity")])
 def test_network_forward_pass_equals_predict(layers, activation):
     """The loop's forward pass (compiled affine layers, numpy's or SciPy's activation between them) gives
-    ``network.predict``'s numbers, for every activation scikit-learn offers and 1-3 hidden layers: bit for
+    ``network.predict``'s numbers, for every activation scikit-learn offers and 0-3 hidden layers: bit for
     bit on the locked stack here; to round-off where numba's BLAS (SciPy's OpenBLAS) rounds otherwise
     than numpy's."""
     hand = load_hand()
