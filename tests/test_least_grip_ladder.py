@@ -212,15 +212,19 @@ def test_the_report_ladder_findings_the_docs_report():
                        for c in cells if c["severity"] == sev), sev
     held, n = get(0.2, 0.175)["least_grip_oracle"]
     assert n == 200 and held < 0.95 * n
+    studies = {study: _file(study)["cells"] for study in ("soft-produce", "wet-soft-produce")}
     for study, sev in (("soft-produce", 1.0), ("wet-soft-produce", 0.2), ("wet-soft-produce", 0.3)):
-        band = find_cell(_file(study)["cells"], split="report", regulation="band", severity=sev)
+        band = find_cell(studies[study], split="report", regulation="band", severity=sev)
         assert band["band_n"] == [0.175, 0.175]
         assert band["trials"] == get(sev, 0.175)["trials"], (study, sev)
+    rungs_of = ladder_rungs(cells)
+    ladders = {ladder[2]: rungs for ladder, rungs in rungs_of.items()}
+    assert len(ladders) == len(rungs_of) == 3   # one ladder per severity
     for (study, sev), (eff, held) in {("soft-produce", 1.0): (2.10, 197), ("wet-soft-produce", 0.3): (1.97, 191),
                                       ("wet-soft-produce", 0.2): (1.67, 144)}.items():
-        slip = find_cell(_file(study)["cells"], split="report", regulation="slip", severity=sev)
-        rungs = sorted((c["band_n"][0], c["trials"]) for c in cells if c["severity"] == sev and c["regulation"] == "band")
-        got, n = ladder_efficiency(slip["trials"], least_holding_grips(rungs))
+        slip = find_cell(studies[study], split="report", regulation="slip", severity=sev)
+        least = least_holding_grips([(target, cells[i]["trials"]) for target, i in ladders[sev]])
+        got, n = ladder_efficiency(slip["trials"], least)
         assert slip["successes"] == held and n >= held - 1 and got == pytest.approx(eff, abs=0.005), (study, sev, got)
 
 
@@ -250,8 +254,9 @@ def test_the_first_seed_of_some_cells_reproduces_the_file(name, tmp_path_factory
     spec = load_study(name).with_trials(1)
     train_dir = tmp_path_factory.getbasetemp() / "report_train"   # shared with the other studies' tests
     shared, _ = study_inputs(spec, load_hand(), train_dir)
+    cells = _file(name)["cells"]
     for sev, band, reg in FIRST_SEED_CELLS[name]:
-        c = next(c for c in _file(name)["cells"] if (c["severity"], c["band_n"], c["regulation"]) == (sev, band, reg))
+        c = find_cell(cells, severity=sev, band_n=band, regulation=reg)
         key = CellKey(c["task"], c["condition"], sev, "touch", spec.split, force_min=band[0], force_max=band[1],
                       force_limit=c["force_limit_n"], regulation=reg)
         got = trial_record(run_unit(Unit(key, 0, c["seeds"][0]), **shared))
