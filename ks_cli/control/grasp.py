@@ -183,9 +183,16 @@ def inside_friction_cone(forces: np.ndarray, mu: float | np.ndarray) -> np.ndarr
 def required_normal_force(tangential: np.ndarray, mu: float, margin_target: float) -> np.ndarray:
     """Normal force that puts a contact with tangential load ``|F_t|`` at ``margin_target``.
 
-    ``F_n = |F_t| / (mu (1 - margin_target))``; shape follows ``tangential``.
+    ``F_n = |F_t| / (mu (1 - margin_target))`` (`cone_capacity`); shape follows ``tangential``.
     """
-    return np.asarray(tangential, dtype=float) / (mu * (1.0 - margin_target))
+    return np.asarray(tangential, dtype=float) / cone_capacity(mu, margin_target)
+
+
+@njit(cache=True)
+def cone_capacity(mu: float, margin_target: float) -> float:
+    """``mu (1 - margin_target)``: the tangential load a contact carries per newton of normal force at
+    the friction margin ``margin_target`` (the divisor of every normal force a regulator asks for)."""
+    return mu * (1.0 - margin_target)
 
 
 def squeeze_for_wrench(G: np.ndarray, wrench: np.ndarray, normals: np.ndarray, mu: float,
@@ -210,7 +217,7 @@ def _squeeze_for_wrench(G: np.ndarray, w: np.ndarray, normals: np.ndarray, mu: f
     """`squeeze_for_wrench` of a non-empty G: ``max(required_normal_force(|F_t|) - F_n)`` over the
     contacts of the balancing forces, at least 0 (NaN kept)."""
     cf = to_contact_frames(_pinv_apply(G, w, 1e-6).reshape(-1, 3), normals)
-    den = mu * (1.0 - margin_target)
+    den = cone_capacity(mu, margin_target)
     need = cf[0, 1] / den - cf[0, 0]
     for i in range(1, cf.shape[0]):
         v = cf[i, 1] / den - cf[i, 0]
@@ -336,7 +343,7 @@ def _force_target(f: np.ndarray, f_wrench: float, force_min: float, force_max: f
     contact slips, within ``[force_min, min(force_max, safety force_limit)]``."""
     need = 0.0
     slipping = False
-    den = mu * (1.0 - margin_target)
+    den = cone_capacity(mu, margin_target)
     for i in range(f.shape[0]):
         ft = math.hypot(f[i, 1], f[i, 2])
         need = max(need, ft / den)

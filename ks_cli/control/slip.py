@@ -54,6 +54,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
+from ks_cli.control.grasp import cone_capacity
+
 
 @dataclass(frozen=True)
 class SlipConfig:
@@ -173,7 +175,7 @@ class SlipRegulator:
             self._boost_t = self._t
         age = self._t - self._boost_t
         boost = self._boost if age <= c.hold else self._boost * math.exp(-(age - c.hold) / c.relax_time)
-        need = load * float(w.mean()) / (self.mu * (1.0 - c.margin_target))
+        need = load * float(w.mean()) / cone_capacity(self.mu, c.margin_target)
         self.s, self.target_ = _step(f, self.s, level, dt, max(f_wrench, need), boost, c.floor,
                                      c.safety * c.force_limit, c.gain, c.max_rate)
         return self.s
