@@ -89,7 +89,6 @@ def episode(task: str, paths: dict[str, Path], *, perception: bool, actuation: s
     return {"success": res.success, "sim_time_s": res.sim_time, "wall_time_s": res.wall_time,
             "real_time_factor": res.real_time_factor, "control_steps": steps,
             "wall_vs_physics": res.wall_time / max(tm["physics"], 1e-9),
-            "cpu_vs_physics_cpu": tm["cpu"] / max(tm["physics_cpu"], 1e-9),
             **{f"{k}_us_per_step": tm[k] / steps * 1e6 for k in STAGES}}
 
 
@@ -98,7 +97,7 @@ def measure(task: str, paths: dict[str, Path], repeats: int, *, perception: bool
     med = sorted(runs, key=lambda r: r["wall_time_s"])[len(runs) // 2]
     phys = statistics.median(physics_only_rtf(task, actuation, 5) for _ in range(max(repeats, 1)))
     return {**med, "repeats": repeats, "rtf_all": [r["real_time_factor"] for r in runs],
-            "ratio_all": [r["wall_vs_physics"] for r in runs], "cpu_ratio_all": [r["cpu_vs_physics_cpu"] for r in runs],
+            "ratio_all": [r["wall_vs_physics"] for r in runs],
             "physics_only_rtf": phys,
             "physics_only_vs_episode": phys / med["real_time_factor"]}
 
@@ -109,8 +108,7 @@ def report(name: str, v: dict) -> str:
     return (f"{name}: {v['sim_time_s']:.1f} s simulated in {v['wall_time_s']:.2f} s (median of {v['repeats']}) -> "
             f"{v['real_time_factor']:.1f}x real time (target >= {TARGET_RTF:g}x; runs {', '.join(f'{x:.1f}' for x in v['rtf_all'])}); "
             f"episode wall / its physics wall = {v['wall_vs_physics']:.2f} ({ok} the target <= {TARGET_RATIO:g}; runs "
-            f"{', '.join(f'{x:.2f}' for x in v['ratio_all'])}; in CPU seconds: "
-            f"{', '.join(f'{x:.2f}' for x in v['cpu_ratio_all'])}); physics-only RTF of the world at rest "
+            f"{', '.join(f'{x:.2f}' for x in v['ratio_all'])}); physics-only RTF of the world at rest "
             f"{v['physics_only_rtf']:.1f}x ({v['physics_only_vs_episode']:.2f}x the episode's); per 2 ms step (us): "
             f"{split}; success {v['success']}")
 

@@ -104,6 +104,48 @@ def test_strided_capture_casts_exactly_the_pixels_the_decimation_keeps():
         cam.capture_organised(data, stride=0)
 
 
+@pytest.mark.parametrize("stride", [2, 3])
+def test_the_cast_pixels_alone_perceive_as_the_full_image(stride):
+    """`organised_points` (a task's frame) is the grid of the pixels `capture_organised` casts, bit
+    for bit, at 1/stride^2 of the image's memory; `perceive` of it with ``decimated=True`` gives what
+    `perceive` of the full image gives at that stride (planes, objects, their points and poses; a
+    pixel's weight of stride^2 in the cluster sizes), with the counts of the grid it was given."""
+    from ks_cli.perception.pipeline import PerceptionParams, perceive
+    from ks_cli.sim.scene_render import SceneConfig, random_scene
+    from ks_cli.sim.tabletop import build_world_xml
+
+    rng = np.random.default_rng(3)
+    cfg = SceneConfig(n_objects=(3, 3))
+    placements, pose = random_scene(rng, cfg)
+    model = mujoco.MjModel.from_xml_string(build_world_xml(placements, []))
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    noisy = DepthNoise()   # the default sensor noise: both captures draw the same noise from seed 4
+    full, _ = DepthCamera(model, cfg.intrinsics, pose, noisy, seed=4).capture_organised(data, stride)
+    grid = DepthCamera(model, cfg.intrinsics, pose, noisy, seed=4).organised_points(data, stride)
+    H, W = cfg.intrinsics.height, cfg.intrinsics.width
+    assert grid.shape == (-(-H // stride), -(-W // stride), 3)
+    np.testing.assert_array_equal(grid, full[::stride, ::stride])
+    params = PerceptionParams(stride=stride)
+    a = perceive(full, params, viewpoint=pose[:3, 3])
+    b = perceive(grid, params, viewpoint=pose[:3, 3], decimated=True)
+    assert len(a.objects) == len(b.objects) >= 2
+    np.testing.assert_array_equal(a.cloud, b.cloud)
+    np.testing.assert_array_equal(a.cluster_labels, b.cluster_labels)
+    for pa, pb in zip(a.planes, b.planes):
+        np.testing.assert_array_equal(pa.coefficients, pb.coefficients)
+    for oa, ob in zip(a.objects, b.objects):
+        assert oa.label == ob.label and oa.support == ob.support
+        np.testing.assert_array_equal(oa.points, ob.points)
+        np.testing.assert_array_equal(oa.centroid, ob.centroid)
+        np.testing.assert_array_equal(oa.extent, ob.extent)
+    assert b.n_input_points == grid.shape[0] * grid.shape[1] and a.n_input_points == H * W
+    assert b.n_dropped_invalid == int(np.isnan(grid[..., 0]).sum())
+    # the grid's own instance mask: the full image's at the cast pixels
+    np.testing.assert_array_equal(b.point_labels().reshape(grid.shape[:2]),
+                                  a.point_labels().reshape(H, W)[::stride, ::stride])
+
+
 @pytest.mark.parametrize("scale", [1.0, 0.5, 1.5])
 def test_strided_rays_are_the_full_images_rays_and_the_corner_bounds_the_reach(scale):
     """The camera builds only the rays it casts: at every stride they are the full image's rays,

@@ -124,6 +124,7 @@ def perceive(
     extrinsic: np.ndarray | None = None,
     compute_features: bool | None = None,
     previous: PerceptionResult | None = None,
+    decimated: bool = False,
 ) -> PerceptionResult:
     """Segment a tabletop cloud into objects with labels and poses.
 
@@ -148,6 +149,13 @@ def perceive(
         (`temporal.reuse_split`) and only the others are split again; ``res.n_splits_reused``
         tells how many. A carried-over object that did not move keeps its pose (`_kept_poses`,
         ``res.n_poses_reused``).
+    decimated : the organised ``points`` are already the grid of every ``params.stride``-th pixel
+        per axis of the sensor's image (a camera that casts only those pixels,
+        `ks_cli.sim.camera.DepthCamera.organised_points`), (ceil(H / stride), ceil(W / stride), 3).
+        Its pixels are read as the kept ones, each standing for ``stride**2`` of the sensor's: the
+        result equals that of the full image with the other pixels NaN, but for the input counts
+        and indices (``n_input_points``, ``input_index``, ``point_labels()``), which refer to the
+        given grid.
 
     Returns
     -------
@@ -157,15 +165,16 @@ def perceive(
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     stride = int(params.stride)
-    pts, input_index, grid, n_seen = _input_points(points, stride)
+    step = 1 if decimated else stride   # the input's pixels per kept pixel, along each image axis
+    pts, input_index, grid, n_seen = _input_points(points, step)
     n_input = int(np.prod(grid)) if grid is not None else n_seen
     # organised: the angle between neighbouring rays of the decimated grid (pixel footprints in m)
     alpha = float("nan")
     if grid is not None:
         origin = np.zeros(3) if extrinsic is not None or viewpoint is None else np.asarray(viewpoint, dtype=float)
-        alpha = pixel_pitch(_float_array(np.asarray(points)), origin, stride=stride)
+        alpha = pixel_pitch(_float_array(np.asarray(points)), origin, stride=step)
     n_invalid = n_seen - len(pts)
-    if grid is not None and stride > 1:  # the skipped pixels too: counted on request
+    if grid is not None and step > 1:  # the skipped pixels too: counted on request
         n_invalid = None
     if len(pts) == 0:
         raise KsError("the cloud is empty" if n_input == 0 else f"all {n_input} points are NaN/inf")
@@ -228,7 +237,7 @@ def perceive(
     t = time.perf_counter()
     pixel_node, footprint = None, None
     if grid is not None:  # organised: components over the pixel grid + Eq. 5's merge between them
-        pixel_node = _pixel_nodes(grid, stride, input_index, cell_of, idx, len(cloud))
+        pixel_node = _pixel_nodes(grid, step, input_index, cell_of, idx, len(cloud))
         if np.isfinite(alpha) and alpha > 0:  # each node's pixel footprint (m): range x angle
             d = pts_c - vp
             footprint = alpha * np.sqrt(np.einsum("ij,ij->i", d, d))
@@ -337,8 +346,8 @@ def perceive(
                             cluster_labels=cluster_labels, viewpoint=vp, up=up, up_rule=up_rule, n_input_points=n_input,
                             _n_dropped_invalid=n_invalid, n_cropped=n_cropped, timings=timings, warnings=warnings,
                             input_index=input_index, cell_of=cell_of, input_shape=grid,
-                            _input=points if grid is not None and stride > 1 else None,
-                            _link=params.cluster_tolerance, _stride=stride, n_planes_reused=n_reused,
+                            _input=points if grid is not None and step > 1 else None,
+                            _link=params.cluster_tolerance, _stride=step, n_planes_reused=n_reused,
                             split_memory=memory, n_splits_reused=n_split_reused, n_poses_reused=len(kept))
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -39,21 +40,48 @@ def _ray_grid(intr: Intrinsics, rows: np.ndarray, cols: np.ndarray) -> tuple[np.
     return rays, rays / norm[:, None], 1.0 / norm   # the cosine: the z-component of each unit ray
 
 
-@dataclass
-class _RaySet:
-    """The pixels one `DepthCamera.render` casts: an (h, w) grid, their indices into the full
-    image (None: all), unit rays, the rays' axis cosines and camera-frame rays, and the
-    ``mj_multiRay`` result buffers (geom id, distance, normal)."""
+@dataclass(frozen=True)
+class _RayGrid:
+    """The pixels a render at one stride casts, a function of the intrinsics and the stride only: an
+    (h, w) grid of every ``stride``-th row and column, its unit rays, the rays' axis cosines and
+    camera-frame rays. Read-only arrays, made once per process (`_ray_grid_of`) and shared by
+    every camera with those intrinsics: an episode builds a new camera, and the grid of 76,800 rays
+    costs ~2 ms to make."""
 
     h: int
     w: int
-    idx: np.ndarray | None
     unit: np.ndarray
     cos: np.ndarray
     rays: np.ndarray
+
+
+@lru_cache(maxsize=16)
+def _ray_grid_of(intr: Intrinsics, stride: int) -> _RayGrid:
+    H, W = intr.height, intr.width
+    rows, cols = np.arange(0, H, stride), np.arange(0, W, stride)
+    rays, unit, cos = _ray_grid(intr, rows, cols)   # only the pixels cast
+    for a in (unit, cos, rays):
+        a.setflags(write=False)
+    return _RayGrid(rows.size, cols.size, unit, cos, rays)
+
+
+@dataclass
+class _RaySet:
+    """The pixels one `DepthCamera.render` casts (`_RayGrid`) and this camera's ``mj_multiRay``
+    result buffers (geom id, distance, normal)."""
+
+    grid: _RayGrid
     geomid: np.ndarray
     dist: np.ndarray
     normal: np.ndarray
+
+    @property
+    def h(self) -> int:
+        return self.grid.h
+
+    @property
+    def w(self) -> int:
+        return self.grid.w
 
 
 class DepthCamera:
@@ -107,14 +135,9 @@ class DepthCamera:
             raise ValueError(f"DepthCamera stride must be >= 1, got {stride}")
         rs = self._raysets.get(stride)
         if rs is None:
-            H, W = self.intrinsics.height, self.intrinsics.width
-            rows, cols = np.arange(0, H, stride), np.arange(0, W, stride)
-            h, w = rows.size, cols.size
-            idx = None if stride == 1 else (rows[:, None] * W + cols[None, :]).ravel()
-            rays, unit, cos = _ray_grid(self.intrinsics, rows, cols)   # only the pixels cast
-            n = h * w
-            rs = _RaySet(h, w, idx, unit, cos, rays, np.zeros(n, dtype=np.int32), np.zeros(n),
-                         np.zeros(3 * n))
+            g = _ray_grid_of(self.intrinsics, stride)
+            n = g.h * g.w
+            rs = _RaySet(g, np.zeros(n, dtype=np.int32), np.zeros(n), np.zeros(3 * n))
             self._raysets[stride] = rs
         return rs
 
@@ -128,11 +151,11 @@ class DepthCamera:
         """
         rs = self._rays(stride)
         R, t = self.pose_world[:3, :3], self.pose_world[:3, 3]
-        vec = np.ascontiguousarray((rs.unit @ _rt(R)).ravel())
+        vec = np.ascontiguousarray((rs.grid.unit @ _rt(R)).ravel())
         cutoff = self.noise.max_range / self._cos_min
         self._cast(data, np.ascontiguousarray(t, dtype=float), vec, cutoff, rs)
         hit = (rs.geomid >= 0) & (rs.dist >= 0)
-        z = np.where(hit, rs.dist * rs.cos, 0.0)
+        z = np.where(hit, rs.dist * rs.grid.cos, 0.0)
         gid = np.where(hit, rs.geomid, -1).astype(np.int64)
         z, gid = self._corrupt(z, gid, vec.reshape(-1, 3), rs)
         return z.reshape(rs.h, rs.w), gid.reshape(rs.h, rs.w)
@@ -220,7 +243,7 @@ class DepthCamera:
         depth, gid = self.render(data)
         d = depth.ravel()
         ok = d > 0
-        pts = self._rays(1).rays[ok] * d[ok, None]
+        pts = self._rays(1).grid.rays[ok] * d[ok, None]
         R, t = self.pose_world[:3, :3], self.pose_world[:3, 3]
         return pts @ _rt(R) + t, gid.ravel()[ok]
 
@@ -232,20 +255,32 @@ class DepthCamera:
         (image-space stride before the voxel grid; instance masks per pixel). With ``stride`` > 1
         only the pixels an image-space decimation by ``stride`` keeps are cast (`render`); the
         others are NaN (-1), so `perceive` with the same stride reads the same pixels, at a
-        ``stride**2``-th of the rays.
+        ``stride**2``-th of the rays. `organised_points` gives the cast pixels alone.
         """
+        pts, gid = self._organised(data, stride)
+        if stride == 1:
+            return pts, gid
+        H, W = self.intrinsics.height, self.intrinsics.width
+        full = np.full((H, W, 3), np.nan)
+        full[::stride, ::stride] = pts
+        g = np.full((H, W), -1, dtype=np.int64)
+        g[::stride, ::stride] = gid
+        return full, g
+
+    def organised_points(self, data, stride: int = 1) -> np.ndarray:
+        """The cast pixels of a capture at ``stride``: the grid of every ``stride``-th pixel per image
+        axis, (ceil(H / stride), ceil(W / stride), 3) float64 in the world frame, NaN where the sensor
+        returns nothing. `perceive` reads it with ``decimated=True`` and the same stride: the result
+        is that of `capture_organised`'s full image, without making the image (a task's frame)."""
+        return self._organised(data, stride)[0]
+
+    def _organised(self, data, stride: int) -> tuple[np.ndarray, np.ndarray]:
+        """The cast pixels' points (h, w, 3) (world frame, NaN holes) and geom ids (h, w) of a render at ``stride``."""
         depth, gid = self.render(data, stride)
         rs = self._rays(stride)
         d = depth.ravel()
-        pts = rs.rays * d[:, None]
+        pts = rs.grid.rays * d[:, None]
         R, t = self.pose_world[:3, :3], self.pose_world[:3, 3]
         pts = pts @ _rt(R) + t
         pts[d <= 0] = np.nan
-        H, W = self.intrinsics.height, self.intrinsics.width
-        if rs.idx is None:
-            return pts.reshape(H, W, 3), gid
-        full = np.full((H * W, 3), np.nan)
-        full[rs.idx] = pts
-        g = np.full(H * W, -1, dtype=np.int64)
-        g[rs.idx] = gid.ravel()
-        return full.reshape(H, W, 3), g.reshape(H, W)
+        return pts.reshape(rs.h, rs.w, 3), gid

@@ -151,7 +151,7 @@ class Observation:
     palm_pos: np.ndarray       # (3,)
     palm_rot: np.ndarray       # (3, 3)
     mechanism: dict[str, float] = field(default_factory=dict)   # e.g. {"poured_g": ...}: what a scale reads
-    cloud: np.ndarray | None = None   # (H, W, 3) organised depth frame (world, NaN holes) when one was asked for
+    cloud: np.ndarray | None = None   # the depth frame's cast pixels (h, w, 3) (world, NaN holes) when one was asked for
 
 
 class SimEnv:
@@ -220,10 +220,8 @@ class SimEnv:
         self.hand_model = robot_hand_model(self.robot, hand, self.model, self.h)   # the controller's, of its hand
         self.steps = 0
         self.push_time = 0.0   # s the push on the held object was on (a scene with a disturbance)
-        self.physics_time = 0.0   # s in the control steps' mj_step
-        self.physics_cpu = 0.0   # s of this thread's CPU in them (a load-robust measure)
-        self.settle_physics = 0.0   # s in the settling mj_step of `reset` (and its CPU s below)
-        self.settle_physics_cpu = 0.0
+        self.physics_time = 0.0   # s in the control steps' mj_step (wall clock)
+        self.settle_physics = 0.0   # s in the settling mj_step of `reset`
         self.step_time = 0.0   # s in step() but its depth frames: physics, sensing, monitors
         self.truth_at_reset: dict[str, Any] = {}
         from ks_cli.sim.monitors import Monitors
@@ -253,10 +251,9 @@ class SimEnv:
         mujoco.mj_forward(m, d)
         n = int(round(settle_time / self.params.timestep))
         if n:
-            t0, c0 = time.perf_counter(), time.thread_time()
+            t0 = time.perf_counter()
             mujoco.mj_step(m, d, n)   # n steps in one call (the same steps as n calls)
             self.settle_physics += time.perf_counter() - t0
-            self.settle_physics_cpu += time.thread_time() - c0
         self.monitors.check_state()
         obs = self._sense(self.sensors.pads(d)[0])
         if self.camera is not None:
@@ -279,10 +276,9 @@ class SimEnv:
         else:
             self.h.set_hand_ctrl(d, cmd.hand_theta)
         self._disturb()
-        t0, c0 = time.perf_counter(), time.thread_time()
+        t0 = time.perf_counter()
         mujoco.mj_step(m, d, self.n_sub)   # the command is held over the control period
         self.physics_time += time.perf_counter() - t0
-        self.physics_cpu += time.thread_time() - c0
         mech = self.scene.mechanism
         if mech is not None:
             mech.step(m, d, self.dt)
@@ -321,8 +317,9 @@ class SimEnv:
 
     # ------------------------------------------------------------------ sensing and truth
     def frame(self) -> np.ndarray:
-        """The camera's organised depth frame (H, W, 3) of the current state (world frame, NaN where
-        the sensor returns nothing; only every ``stride``-th pixel is cast)."""
+        """The camera's depth frame of the current state: the cast pixels, every ``stride``-th per image
+        axis (`ks_cli.sim.camera.DepthCamera.organised_points`: (ceil(H / stride), ceil(W / stride), 3),
+        world frame, NaN where the sensor returns nothing)."""
         t0 = time.perf_counter()
         out = self.capture(self.camera, organised=True, stride=self.params.camera.stride)
         self.capture_time += time.perf_counter() - t0
@@ -330,13 +327,13 @@ class SimEnv:
 
     def capture(self, camera: Any, organised: bool = False, stride: int = 1) -> np.ndarray:
         """A depth cloud of the current state (world frame): (N, 3) valid points, or with
-        ``organised`` the (H, W, 3) image of points with NaN where the sensor returns nothing
-        (perception's camera-rate input; ``stride``: cast only the pixels its decimation keeps)."""
+        ``organised`` the grid of the pixels cast at ``stride`` (every ``stride``-th per image axis),
+        NaN where the sensor returns nothing (perception's camera-rate input, `frame`)."""
         import mujoco
 
         mujoco.mj_forward(self.model, self.data)
         if organised:
-            return camera.capture_organised(self.data, stride)[0]
+            return camera.organised_points(self.data, stride)
         points, _ = camera.capture(self.data)
         return points
 

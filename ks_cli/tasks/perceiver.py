@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from ks_cli.errors import KsError
+from ks_cli.perception.voxel import valid_pixels
 from ks_cli.sim.env import CameraSpec, EpisodeFailure
 from ks_cli.tasks.perceived_scene import PerceivedScene, scene_from_result
 from ks_cli.tasks.task_config import TaskConfig
@@ -61,12 +62,15 @@ class Perceiver:
         self.viewpoint = np.asarray(cfg.perception.camera_position, dtype=float)
 
     def _run(self, points: np.ndarray, classifier: Any, params: Any = None) -> Any:
+        """`perceive` of a frame's cast pixels (`ks_cli.sim.env.SimEnv.frame`: the grid of every
+        ``stride``-th pixel, read with ``decimated=True``)."""
         from ks_cli.perception.pipeline import perceive
 
-        return perceive(points, self.params if params is None else params, classifier, viewpoint=self.viewpoint)
+        return perceive(points, self.params if params is None else params, classifier, viewpoint=self.viewpoint,
+                        decimated=True)
 
     def scene(self, cloud: np.ndarray) -> PerceivedScene:
-        """The object and the receptacle from one organised frame (H, W, 3) (world frame, NaN holes)."""
+        """The object and the receptacle from one frame's cast pixels (h, w, 3) (world frame, NaN holes)."""
         try:
             result = self._run(cloud, self.classifier)
         except KsError as exc:
@@ -76,9 +80,9 @@ class Perceiver:
     def held_object(self, cloud: np.ndarray, robot_mask: Any, expected: np.ndarray) -> np.ndarray | None:
         """The held object's centroid (3,), robot points removed first; None when nothing is left
         within 5 cm (horizontally) of ``expected``."""
+        pts, idx = valid_pixels(np.ascontiguousarray(cloud, dtype=float), 1)   # the returns, in raster order
         flat = cloud.reshape(-1, 3).copy()
-        valid = np.flatnonzero(np.isfinite(flat).all(axis=1))
-        flat[valid[robot_mask(flat[valid])]] = np.nan   # the robot's own points become holes
+        flat[idx[robot_mask(pts)]] = np.nan   # the robot's own points become holes
         try:
             # a held object rests on nothing the camera sees: every cluster, not only the supported ones
             res = self._run(flat.reshape(cloud.shape), None, replace(self.params, objects="all"))

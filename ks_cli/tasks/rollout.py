@@ -214,10 +214,7 @@ def run_episode(cfg: TaskConfig, hand: HandConfig, ref: SynergyReference, classi
               "physics": env.physics_time + env.settle_physics,
               "sensing": sensing, "steps": float(env.steps)}
     timing["other"] = wall - sum(timing[k] for k in ("perception", "controller", "policy", "physics", "sensing"))
-    # CPU seconds (robust to a loaded machine): the whole process (every thread: the camera casts in
-    # two) and this thread's in mj_step
-    timing["cpu"] = time.process_time() - c_proc
-    timing["physics_cpu"] = env.physics_cpu + env.settle_physics_cpu
+    timing["cpu"] = time.process_time() - c_proc   # CPU seconds of the whole process (the camera casts in two threads)
     return EpisodeResult(success=bool(out.success), reason=out.reason, failure=out.failure, metrics=m,
                          series=log.arrays(), perception=per_info, wall_time=wall, sim_time=sim_t, timing=timing)
 
