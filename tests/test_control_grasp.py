@@ -9,6 +9,7 @@ from ks_cli.control.grasp import (
     GripRegulator,
     RegulatorConfig,
     balancing_forces,
+    contact_margin,
     friction_margin,
     grasp_matrix,
     inside_friction_cone,
@@ -32,6 +33,24 @@ def test_friction_cone_known_forces():
     np.testing.assert_allclose(m[:4], [1.0, 0.0, 0.5, -1.0], atol=1e-12)
     assert np.isnan(m[4])
     np.testing.assert_array_equal(inside_friction_cone(forces, mu), [True, True, True, False, False])
+
+
+def test_the_band_boosts_exactly_when_a_contact_leaves_its_cone():
+    """The band regulator's slip test is `contact_margin` < 0, the margin `friction_margin` reports:
+    a contact on the cone (margin 0) or off contact (no normal force) does not boost the target, one
+    just outside does, by ``slip_boost``."""
+    mu = 0.5
+    reg = GripRegulator(RegulatorConfig(force_min=0.1, force_max=10.0, force_limit=50.0, margin_target=0.5,
+                                        slip_boost=1.5), mu=mu)
+    need = 1.0 / (mu * 0.5)   # |F_t| = 1 N at the margin target 0.5
+    on_cone = np.array([[2.0, 1.0, 0.0]])          # |F_t| = mu F_n exactly: margin 0
+    outside = np.array([[2.0, 1.0 + 2.0 ** -40, 0.0]])   # just outside
+    off = np.array([[0.0, 1.0, 0.0]])              # tangential load, no normal force: not in contact
+    for f, boosted in ((on_cone, False), (outside, True), (off, False)):
+        assert (contact_margin(f[0, 0], float(np.hypot(f[0, 1], f[0, 2])), mu) < 0) == boosted
+        np.testing.assert_array_equal(friction_margin(f, mu) < 0, [boosted])
+        assert reg.force_target(f) == pytest.approx(need * (1.5 if boosted else 1.0), rel=1e-6)
+    assert np.isnan(contact_margin(1e-3, 0.1, mu))   # at min_normal: off contact
 
 
 def test_coulomb_not_paper_printed_form():

@@ -147,6 +147,14 @@ def to_contact_frames(forces: np.ndarray, normals: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True)
+def contact_margin(fn: float, ft: float, mu: float, min_normal: float = 1e-3) -> float:
+    """The Coulomb friction margin ``1 - F_t / (mu F_n)`` of one contact with normal force ``fn`` and
+    tangential magnitude ``ft`` (N); ``nan`` off contact (``fn <= min_normal``). `friction_margin` of
+    every contact, and the band regulator's slip test (`_force_target`)."""
+    return 1.0 - ft / (mu * fn) if fn > min_normal else np.nan
+
+
+@njit(cache=True)
 def friction_margin(forces: np.ndarray, mu: float, min_normal: float = 1e-3) -> np.ndarray:
     """Coulomb friction margin of each contact.
 
@@ -166,11 +174,9 @@ def friction_margin(forces: np.ndarray, mu: float, min_normal: float = 1e-3) -> 
         ``1 - sqrt(F_t1^2 + F_t2^2) / (mu F_n)``: inside the cone iff ``margin >= 0``.
     """
     n = forces.shape[0]
-    out = np.full(n, np.nan)
+    out = np.empty(n)
     for i in range(n):
-        fn = forces[i, 0]
-        if fn > min_normal:
-            out[i] = 1.0 - math.hypot(forces[i, 1], forces[i, 2]) / (mu * fn)
+        out[i] = contact_margin(forces[i, 0], math.hypot(forces[i, 1], forces[i, 2]), mu, min_normal)
     return out
 
 
@@ -347,7 +353,7 @@ def _force_target(f: np.ndarray, f_wrench: float, force_min: float, force_max: f
     for i in range(f.shape[0]):
         ft = math.hypot(f[i, 1], f[i, 2])
         need = max(need, ft / den)
-        if f[i, 0] > 1e-3 and 1.0 - ft / (mu * f[i, 0]) < 0.0:
+        if contact_margin(f[i, 0], ft, mu) < 0.0:   # outside the cone (nan off contact: not slipping)
             slipping = True
     target = max(force_min, f_wrench, need)
     if slipping:
