@@ -46,7 +46,7 @@ class _RayGrid:
     (h, w) grid of every ``stride``-th row and column, its unit rays, the rays' axis cosines and
     camera-frame rays. Read-only arrays, made once per process (`_ray_grid_of`) and shared by
     every camera with those intrinsics: an episode builds a new camera, and the grid of 76,800 rays
-    costs ~2 ms to make."""
+    cost ~4 ms an episode to make."""
 
     h: int
     w: int

@@ -159,7 +159,7 @@ def run_episode(cfg: TaskConfig, hand: HandConfig, ref: SynergyReference, classi
 
     opt = options or EpisodeOptions()
     check_reference(ref, hand.joints)
-    t_wall, c_proc = time.perf_counter(), time.process_time()
+    t_wall = time.perf_counter()
     task = get_task(cfg.task)
     v, env_seed = episode_variation(cfg, opt)
     if perceiver is None and opt.perception and cfg.perception.enabled:
@@ -214,7 +214,6 @@ def run_episode(cfg: TaskConfig, hand: HandConfig, ref: SynergyReference, classi
               "physics": env.physics_time + env.settle_physics,
               "sensing": sensing, "steps": float(env.steps)}
     timing["other"] = wall - sum(timing[k] for k in ("perception", "controller", "policy", "physics", "sensing"))
-    timing["cpu"] = time.process_time() - c_proc   # CPU seconds of the whole process (the camera casts in two threads)
     return EpisodeResult(success=bool(out.success), reason=out.reason, failure=out.failure, metrics=m,
                          series=log.arrays(), perception=per_info, wall_time=wall, sim_time=sim_t, timing=timing)
 
