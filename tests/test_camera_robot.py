@@ -72,20 +72,26 @@ def test_camera_threads_must_be_positive(world):
         DepthCamera(world[0], threads=0)
 
 
+def _tabletop(seed: int) -> tuple:
+    """A random three-object tabletop scene (`random_scene` of ``seed``), forward-computed: its
+    `SceneConfig`, the camera pose, the model and the data."""
+    from ks_cli.sim.scene_render import SceneConfig, random_scene
+    from ks_cli.sim.tabletop import build_world_xml
+
+    cfg = SceneConfig(n_objects=(3, 3))
+    placements, pose = random_scene(np.random.default_rng(seed), cfg)
+    model = mujoco.MjModel.from_xml_string(build_world_xml(placements, []))
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    return cfg, pose, model, data
+
+
 def test_strided_capture_casts_exactly_the_pixels_the_decimation_keeps():
     """``capture_organised(data, stride=2)`` casts every 2nd pixel per axis: without noise they are
     the full capture's pixels bit for bit, the others NaN, and `perceive` with stride 2 finds the
     same objects in both."""
     from ks_cli.perception.pipeline import PerceptionParams, perceive
-    from ks_cli.sim.scene_render import SceneConfig, random_scene
-    from ks_cli.sim.tabletop import build_world_xml
-
-    rng = np.random.default_rng(2)
-    cfg = SceneConfig(n_objects=(3, 3))
-    placements, pose = random_scene(rng, cfg)
-    model = mujoco.MjModel.from_xml_string(build_world_xml(placements, []))
-    data = mujoco.MjData(model)
-    mujoco.mj_forward(model, data)
+    cfg, pose, model, data = _tabletop(seed=2)
     cam = DepthCamera(model, cfg.intrinsics, pose, DepthNoise.none(), seed=0)
     full, gfull = cam.capture_organised(data)
     half, ghalf = cam.capture_organised(data, stride=2)
@@ -111,15 +117,7 @@ def test_the_cast_pixels_alone_perceive_as_the_full_image(stride):
     `perceive` of the full image gives at that stride (planes, objects, their points and poses; a
     pixel's weight of stride^2 in the cluster sizes), with the counts of the grid it was given."""
     from ks_cli.perception.pipeline import PerceptionParams, perceive
-    from ks_cli.sim.scene_render import SceneConfig, random_scene
-    from ks_cli.sim.tabletop import build_world_xml
-
-    rng = np.random.default_rng(3)
-    cfg = SceneConfig(n_objects=(3, 3))
-    placements, pose = random_scene(rng, cfg)
-    model = mujoco.MjModel.from_xml_string(build_world_xml(placements, []))
-    data = mujoco.MjData(model)
-    mujoco.mj_forward(model, data)
+    cfg, pose, model, data = _tabletop(seed=3)
     noisy = DepthNoise()   # the default sensor noise: both captures draw the same noise from seed 4
     full, _ = DepthCamera(model, cfg.intrinsics, pose, noisy, seed=4).capture_organised(data, stride)
     grid = DepthCamera(model, cfg.intrinsics, pose, noisy, seed=4).organised_points(data, stride)
