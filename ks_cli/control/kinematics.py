@@ -34,6 +34,7 @@ from ks_cli.control.arm_kinematics import (  # noqa: F401  (the arm's names, re-
     panda_jacobian,
 )
 from ks_cli.control.hand_geometry import FINGERS, HandGeometry, Link, hand_geometry  # noqa: F401  (re-exported)
+from ks_cli.transforms import frame_point
 
 
 def _check_theta(hand: HandConfig, theta: np.ndarray) -> np.ndarray:
@@ -74,7 +75,7 @@ def _chain_poses(theta: np.ndarray, coeff: np.ndarray, actuator: np.ndarray, rot
                 p[link, i] = pos[link, i] + 0.0
             R[link] = local
         else:
-            p[link] = p[up] + np.dot(R[up], pos[link])
+            p[link] = frame_point(p[up], R[up], pos[link])
             R[link] = np.dot(R[up], local)
     return R, p
 
@@ -118,7 +119,7 @@ def _pad_points(R: np.ndarray, p: np.ndarray, last: np.ndarray, pad_point: np.nd
     """``R_last @ pad_point + p_last`` per finger (5, 3): the pad points of the chains' last links."""
     out = np.empty((last.shape[0], 3))
     for f in range(last.shape[0]):
-        out[f] = np.dot(R[last[f]], pad_point[f]) + p[last[f]]
+        out[f] = frame_point(p[last[f]], R[last[f]], pad_point[f])
     return out
 
 

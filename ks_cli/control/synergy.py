@@ -389,4 +389,3 @@ def wrench_need(pad_pos: np.ndarray, centre_est: np.ndarray, prior: ObjectPrior,
     a = _NO_ACCEL if accel is None else np.ascontiguousarray(accel, dtype=float).reshape(3)
     return inertial_squeeze(pads, np.ascontiguousarray(centre_est, dtype=float).reshape(3), float(prior.mass), a,
                             float(prior.friction), float(margin_target))
-
