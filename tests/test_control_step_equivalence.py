@@ -3,7 +3,9 @@ textbook form) compute: the KMP reference's interpolation against ``np.interp`` 
 contact frames, the sensed contact forces, the friction margins, the regulator's force target and
 step, the position loop's currents, the damped least-squares IK step and the rotation error, and
 the compiled finger chains against the chain-by-chain loop. The kernels sum in
-their own order, so they agree to round-off (1e-12 relative), not bit for bit."""
+their own order, so they agree to round-off (1e-12 relative), not bit for bit. Three kernels that
+fuse others (the force loop's currents with the position loop, the squeezed posture, the palm's
+pose and Jacobian out of MuJoCo's kinematics) equal the calls they fuse exactly."""
 
 from __future__ import annotations
 
@@ -193,3 +195,75 @@ def test_dls_step_and_rotation_error_equal_the_numpy_forms():
         np.testing.assert_allclose(q_new, _reference_dls(J, e, q, lower, upper, 0.02, rest, 0.004, 0.05),
                                    rtol=1e-10, atol=1e-12)
         assert ep_n == pytest.approx(np.linalg.norm(pt - p)) and er_n == pytest.approx(np.linalg.norm(rotation_error(Rc, Rt)))
+
+
+def test_force_currents_are_the_position_loop_with_the_force_joints_replaced():
+    """`_force_currents` (one compiled call: the position loop about the surface posture, the force
+    joints' currents plus its impedance share, clipped) against its numpy form, exactly: the same
+    operations on each element."""
+    from ks_cli.control.current_law import _force_currents
+    from ks_cli.control.motor import motor_params, position_loop_currents
+
+    hand = load_hand()
+    params = motor_params(hand)
+    lim = params.current_limit
+    joints = np.array([1, 2, 4])
+    rng = np.random.default_rng(11)
+    for _ in range(300):
+        ref, th, qd, force = (rng.normal(size=hand.n_joints) for _ in range(4))
+        kp, kv, imp = float(rng.uniform(0.1, 5.0)), float(rng.uniform(0.0, 0.1)), float(rng.uniform(0.0, 1.0))
+        want = position_loop_currents(ref, th, qd, kp=kp, kv=kv, params=params)
+        want[joints] = force[joints] + imp * want[joints]
+        want = np.clip(want, -lim, lim)
+        got = _force_currents(ref, th, qd, kp, kv, params.torque_per_amp, force, joints, imp, lim)
+        np.testing.assert_array_equal(got, want)
+
+
+def test_squeezed_posture_is_the_posture_of_the_squeeze():
+    """`_squeezed_posture` writes ``e + de c`` and Eq. 1's clipped posture of it: the bits of the two
+    separate kernels (`_along`, `joint_posture`), and the textbook form to round-off."""
+    from ks_cli.control.mapping import joint_posture
+    from ks_cli.control.synergy import _along, _squeezed_posture
+
+    rng = np.random.default_rng(12)
+    J, k = 6, 3
+    lower, upper = -np.ones(J), np.ones(J)
+    for _ in range(300):
+        E, theta0 = np.ascontiguousarray(rng.normal(size=(J, k))), rng.normal(scale=0.5, size=J)
+        e, de, c = rng.normal(size=k), rng.normal(size=k), float(rng.normal())
+        e_out, theta = np.empty(k), np.empty(J)
+        _squeezed_posture(e, de, c, E, theta0, lower, upper, e_out, theta)
+        np.testing.assert_array_equal(e_out, _along(e, de, c))
+        np.testing.assert_array_equal(theta, joint_posture(_along(e, de, c), E, theta0, lower, upper))
+        np.testing.assert_allclose(theta, np.clip(theta0 + E @ (e + de * c), lower, upper), **TOL)
+
+
+def test_palm_fk_is_mujocos_site_pose_and_jacobian():
+    """`ArmModel.palm_fk` copies the palm site's pose and the arm's columns of ``mj_jacSite`` out of its
+    own kinematics data: exactly MuJoCo's numbers at that posture, and the simulated state untouched."""
+    import mujoco
+
+    from ks_cli.sim.arm_model import ArmModel
+    from ks_cli.tasks.rollout import EpisodeOptions, build_env, episode_variation
+    from ks_cli.tasks.task_config import load_task_config
+
+    hand, cfg = load_hand(), load_task_config("egg")
+    opt = EpisodeOptions(seed=3, randomize=True)
+    env = build_env(cfg, hand, opt, *episode_variation(cfg, opt))
+    m, h = env.model, env.h
+    arm = ArmModel(m, h)
+    qpos0 = env.data.qpos.copy()
+    rng = np.random.default_rng(13)
+    for _ in range(20):
+        q = rng.uniform(env.arm_lower, env.arm_upper)
+        p, R, J = arm.palm_fk(q)
+        d = mujoco.MjData(m)
+        d.qpos[np.asarray(h.arm_qpos)] = q
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        jp, jr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+        mujoco.mj_jacSite(m, d, jp, jr, h.palm_site)
+        np.testing.assert_array_equal(p, d.site_xpos[h.palm_site])
+        np.testing.assert_array_equal(R, d.site_xmat[h.palm_site].reshape(3, 3))
+        np.testing.assert_array_equal(J, np.vstack([jp[:, h.arm_dof], jr[:, h.arm_dof]]))
+    np.testing.assert_array_equal(env.data.qpos, qpos0)

@@ -39,6 +39,7 @@ from ks_cli.control.mapping import FINGER_ORDER
 from ks_cli.control.motor import (
     MotorParams,
     currents_from_forces,
+    position_loop,
     position_loop_currents,
     readings_to_palm,
 )
@@ -80,6 +81,8 @@ class CurrentLaw:
             m = network.mlp_
             self._layers = [(np.ascontiguousarray(W, dtype=float), np.ascontiguousarray(b, dtype=float))
                             for W, b in zip(m.coefs_, m.intercepts_)]
+            # the network's standardisation of its input and output (the network's own arrays)
+            self._scales = (network.x_mean_, network.x_scale_, network.y_scale_, network.y_mean_)
             self._act = {"tanh": np.tanh, "relu": lambda z: np.maximum(z, 0.0), "identity": lambda z: z,
                          "logistic": expit}[m.activation]
 
@@ -94,14 +97,15 @@ class CurrentLaw:
             return np.asarray(net.predict(np.asarray(features, dtype=float).reshape(1, -1)), dtype=float)[0]
         layers = self._layers
         x = np.ascontiguousarray(features, dtype=float).ravel()
+        x_mean, x_scale, y_scale, y_mean = self._scales
         W, b = layers[0]
         if len(layers) == 1:
-            return _output_layer(_standardised(x, net.x_mean_, net.x_scale_), W, b, net.y_scale_, net.y_mean_)
-        z = _input_layer(x, net.x_mean_, net.x_scale_, W, b)
+            return _output_layer(_standardised(x, x_mean, x_scale), W, b, y_scale, y_mean)
+        z = _input_layer(x, x_mean, x_scale, W, b)
         for W, b in layers[1:-1]:
             z = _affine(self._act(z), W, b)
         W, b = layers[-1]
-        return _output_layer(self._act(z), W, b, net.y_scale_, net.y_mean_)
+        return _output_layer(self._act(z), W, b, y_scale, y_mean)
 
     def position(self, theta_ref: np.ndarray, theta: np.ndarray, theta_dot: np.ndarray) -> np.ndarray:
         return position_loop_currents(theta_ref, theta, theta_dot, kp=self.kp, kv=self.kv, params=self.params)
@@ -151,7 +155,8 @@ class CurrentLaw:
         # the grasping joints: the force currents plus a soft position loop (``impedance`` x the
         # gains) about ``theta_ref``, the posture on the object's surface, that keeps the fingers
         # from rolling around the object while the forces squeeze it
-        return _force_currents(self.position(theta_ref, theta, theta_dot), from_force, self.force_joints,
+        return _force_currents(np.asarray(theta_ref, dtype=float), theta_in, np.asarray(theta_dot, dtype=float),
+                               self.kp, self.kv, self.params.torque_per_amp, from_force, self.force_joints,
                                self.impedance, self.params.current_limit)
 
 
@@ -227,10 +232,13 @@ def _force_inputs(f_des: np.ndarray, sensed: np.ndarray, w: np.ndarray, grip_cor
 
 
 @njit(cache=True)
-def _force_currents(position: np.ndarray, from_force: np.ndarray, force_joints: np.ndarray, impedance: float,
+def _force_currents(theta_ref: np.ndarray, theta: np.ndarray, theta_dot: np.ndarray, kp: float, kv: float,
+                    torque_per_amp: float, from_force: np.ndarray, force_joints: np.ndarray, impedance: float,
                     limit: np.ndarray) -> np.ndarray:
-    """The position loop's currents with the force joints' replaced by ``force + impedance x position``,
-    all clipped to the current limits (A)."""
+    """The position loop's currents (`ks_cli.control.motor.position_loop_currents` about ``theta_ref``)
+    with the force joints' replaced by ``force + impedance x position``, all clipped to the current
+    limits (A)."""
+    position = position_loop(theta_ref, theta, theta_dot, kp, kv, torque_per_amp, limit)
     out = position.copy()
     for j in force_joints:
         out[j] = from_force[j] + impedance * position[j]

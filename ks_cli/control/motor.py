@@ -130,8 +130,9 @@ def currents_to_torques(current: np.ndarray, params: MotorParams) -> np.ndarray:
 
 
 @njit(cache=True)
-def _position_loop(theta_ref: np.ndarray, theta: np.ndarray, theta_dot: np.ndarray, kp: float, kv: float,
-                   torque_per_amp: float, limit: np.ndarray) -> np.ndarray:
+def position_loop(theta_ref: np.ndarray, theta: np.ndarray, theta_dot: np.ndarray, kp: float, kv: float,
+                  torque_per_amp: float, limit: np.ndarray) -> np.ndarray:
+    """`position_loop_currents` of float arrays (the force loop's call inside its kernel)."""
     out = np.empty(theta.shape[0])
     for j in range(theta.shape[0]):
         out[j] = min(max((kp * (theta_ref[j] - theta[j]) - kv * theta_dot[j]) / torque_per_amp, -limit[j]), limit[j])
@@ -146,9 +147,9 @@ def position_loop_currents(theta_ref: np.ndarray, theta: np.ndarray, theta_dot: 
     ``kp`` (N m/rad) and ``kv`` (N m s/rad) are joint-space gains (``hand.toml`` ``[servo]``);
     with them a current-driven hand tracks a posture as the position servos do.
     """
-    return _position_loop(np.asarray(theta_ref, dtype=float), np.asarray(theta, dtype=float),
-                          np.asarray(theta_dot, dtype=float), float(kp), float(kv), params.torque_per_amp,
-                          params.current_limit)
+    return position_loop(np.asarray(theta_ref, dtype=float), np.asarray(theta, dtype=float),
+                         np.asarray(theta_dot, dtype=float), float(kp), float(kv), params.torque_per_amp,
+                         params.current_limit)
 
 
 def finger_actuators(hand: HandConfig) -> list[np.ndarray]:

@@ -190,6 +190,15 @@ def _along(e: np.ndarray, de: np.ndarray, c: float) -> np.ndarray:
     return e + de * c
 
 
+@njit(cache=True)
+def _squeezed_posture(e: np.ndarray, de: np.ndarray, c: float, E: np.ndarray, theta0: np.ndarray, lower: np.ndarray,
+                      upper: np.ndarray, e_out: np.ndarray, theta_out: np.ndarray) -> None:
+    """``e_out = _along(e, de, c)`` and ``theta_out`` its `ks_cli.control.mapping.joint_posture`."""
+    e_sq = _along(e, de, c)
+    e_out[:] = e_sq
+    theta_out[:] = joint_posture(e_sq, E, theta0, lower, upper)
+
+
 @dataclass(frozen=True)
 class ObjectPrior:
     """Nominal class priors the controller may use (not the episode's true values)."""
@@ -250,6 +259,13 @@ class SynergyController:
         along the closing direction ``de``, ``a`` the aperture rate (m of closure per synergy unit);
         ``s`` < 0 takes a squeeze back out."""
         return _along(e, self.mapping.squeeze_direction, s / max(self.mapping.aperture_rate, 1e-9))
+
+    def squeezed_posture(self, e: np.ndarray, s: float) -> tuple[np.ndarray, np.ndarray]:
+        """`squeezed` and its `posture` in one compiled pass: ``(e + de s / a (k,), theta (J,))``."""
+        e_out, theta = np.empty(self._E.shape[1]), np.empty(self._E.shape[0])
+        _squeezed_posture(e, self.mapping.squeeze_direction, s / max(self.mapping.aperture_rate, 1e-9), self._E,
+                          self._theta0, self.lower, self.upper, e_out, theta)
+        return e_out, theta
 
     # ------------------------------------------------------------------ the policy's switches
     def set_mode(self, mode: str, *, pour_force: float | None = None) -> None:
@@ -325,9 +341,11 @@ class SynergyController:
                 s = self.regulator.update(contact, self.dt, f_wrench=f_w, grip=self.grip_w)
             self.s = float(min(max(s, -0.01), self.s_max))
             self.regulator.set_squeeze(self.s)
-        e = self.squeezed(e_base, self.s) if mode in ("grip", "hold", "pour", "release", "fixed") else e_base
-        self.e_cmd = e
-        self.theta_cmd = self.posture(e)
+        if mode in ("grip", "hold", "pour", "release", "fixed"):
+            self.e_cmd, self.theta_cmd = self.squeezed_posture(e_base, self.s)
+        else:
+            self.e_cmd = e_base
+            self.theta_cmd = self.posture(e_base)
         return self.theta_cmd
 
     def grip_force(self, contact: np.ndarray) -> float:

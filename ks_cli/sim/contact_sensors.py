@@ -77,18 +77,25 @@ class ContactSensors:
             raise ValueError("the object's pair sensors must be consecutive 4-number blocks (found, force)")
         self._pair = slice(int(adr[pairs[0]]), int(adr[pairs[0]]) + 4 * len(pairs)) if pairs else slice(0, 0)
         self.pair_geoms = np.array([int(model.sensor_refid[i]) for i in pairs], dtype=int)
+        self._data: Any = None
+        self._views: tuple = ()
 
     def pads(self, data: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(force (P, 3) each pad exerts, world, N; its application point (P, 3), m; contacts (P,)).
         A pad that presses on nothing (no contact, or contacts without force) has force 0 and point
         0: the force-weighted centroid is not defined. The force and the point are views of
         ``data.sensordata``, valid until the next step (copy them to keep them)."""
-        b = data.sensordata[self._pad].reshape(self.n_pads, 7)
-        return b[:, 1:4], b[:, 4:7], b[:, 0].astype(int)
+        if data is not self._data:   # views of its buffer, made once per data (MuJoCo writes it in place)
+            b = data.sensordata[self._pad].reshape(self.n_pads, 7)
+            self._data, self._views = data, (b[:, 1:4], b[:, 4:7], b[:, 0], data.sensordata[self._pair])
+        force, point, found = self._views[:3]
+        return force, point, found.astype(int)
 
     def pair_force(self, data: Any) -> float:
         """The object's largest total contact force with one other geom (N)."""
-        return _largest_force(data.sensordata[self._pair])
+        if data is not self._data:
+            self.pads(data)
+        return _largest_force(self._views[3])
 
 
 @njit(cache=True)

@@ -196,6 +196,7 @@ class SimEnv:
         except ValueError as exc:  # a config that yields an invalid model
             raise KsError(f"cannot build the simulation model ({exc})") from None
         self.data = mujoco.MjData(self.model)
+        self._mj_step = mujoco.mj_step
         if mech is not None:
             mech.bind(self.model)
         self.h = RobotHandles(self.model, layout)
@@ -264,8 +265,6 @@ class SimEnv:
     def step(self, cmd: Command) -> Observation:
         """Apply ``cmd`` for one control period, run the monitors, return the new observation (with
         a depth frame of the new state when ``cmd.capture``)."""
-        import mujoco
-
         t_step = time.perf_counter()
         m, d = self.model, self.data
         phase = cmd.phase
@@ -277,7 +276,7 @@ class SimEnv:
             self.h.set_hand_ctrl(d, cmd.hand_theta)
         self._disturb()
         t0 = time.perf_counter()
-        mujoco.mj_step(m, d, self.n_sub)   # the command is held over the control period
+        self._mj_step(m, d, self.n_sub)   # the command is held over the control period
         self.physics_time += time.perf_counter() - t0
         mech = self.scene.mechanism
         if mech is not None:

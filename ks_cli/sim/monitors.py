@@ -31,9 +31,13 @@ class Monitors:
     """Ground-truth checks and metrics of an episode (breakage, drops, slip, friction margin)."""
 
     def __init__(self, env: Any) -> None:
+        import mujoco
+
         from ks_cli.sim.mechanics import BreakageMonitor
 
         self.env = env
+        W = mujoco.mjtWarning   # a non-finite or diverging state: these warnings' indices in ``data.warning``
+        self._bad_warnings = (int(W.mjWARN_BADQPOS), int(W.mjWARN_BADQVEL), int(W.mjWARN_BADQACC))
         spec = env.scene.object_spec
         self.breakage = BreakageMonitor(env.model, env.obj_body, spec.force_limit)
         self.fragile = spec.force_limit is not None
@@ -70,12 +74,10 @@ class Monitors:
         self.holding = bool(held)
 
     def check_state(self) -> None:
-        import mujoco
-
         d = self.env.data
         n = d.warning.number   # the warnings' counters, one array (not three struct reads)
-        bad = (int(n[mujoco.mjtWarning.mjWARN_BADQPOS]) + int(n[mujoco.mjtWarning.mjWARN_BADQVEL])
-               + int(n[mujoco.mjtWarning.mjWARN_BADQACC]))
+        i, j, k = self._bad_warnings
+        bad = int(n[i]) + int(n[j]) + int(n[k])
         if bad or not _sane_state(d.qpos, d.qvel, 1e4):
             raise EpisodeFailure("unstable", f"unstable simulation (non-finite or diverging state at t = {d.time:.3f} s)")
 

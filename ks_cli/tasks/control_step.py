@@ -159,7 +159,7 @@ class ControlStep:
                                      f"{ep_n * 1000:.0f} mm, {np.degrees(er_n):.0f} deg)")
             settled = largest_change(q_new, self.q_cmd) < IK_SETTLED
             self.q_cmd = q_new
-            self._ik_last = (np.array(p_t, dtype=float), np.array(R_t, dtype=float), settled)
+            self._ik_last = (p_t.copy(), R_t.copy(), settled)
         theta = self.theta_cmd
         held = tg.held
         if ctrl is not None:
@@ -205,7 +205,7 @@ class ControlStep:
             # force loop took over, so that the soft position loop does not hold the fingers where they
             # first touched: an object that rolls or relaxes in the pinch is followed, not let go
             s_ref = ctrl.s if self._s_onset is None else self._s_onset
-            surface = ctrl.posture(ctrl.squeezed(ctrl.e_cmd, -s_ref))
+            surface = ctrl.squeezed_posture(ctrl.e_cmd, -s_ref)[1]
             # the soft position loop holds the posture the encoders read when the force loop took
             # over (plus the reference's later changes, e.g. the manipulation via-point), not the
             # planned surface posture: a perceived size off by a millimetre would otherwise hide a
@@ -217,7 +217,7 @@ class ControlStep:
             surface = self._contact_posture[0] + (surface - self._contact_posture[1])
             current = law.force(f_des, self.contact[:, 0], surface, obs.hand_q, obs.hand_qdot, self.dt)
             if force:
-                self._force_err.append(law.force_error_.copy())
+                self._force_err.append(law.force_error_)   # a new array every force step
             if law.network is not None and law.checked_:
                 self._net_vs_analytic.append(law.network_[law.force_joints] - law.analytic_[law.force_joints])
             return current

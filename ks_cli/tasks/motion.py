@@ -23,22 +23,24 @@ MIN_JERK_EPS = 1e-9
 
 @njit(cache=True)
 def palm_path_at(p0: np.ndarray, q0: np.ndarray, p1: np.ndarray, q1: np.ndarray, duration: float,
-                 offset: np.ndarray, held: bool, t: float) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
-    """The palm pose ``(p (3,), R (3, 3))`` at time ``t`` of the path, its progress ``u = t / duration``
-    and the commanded Cartesian acceleration (3,) (m/s^2) of the line (module docstring; ``offset``: the
-    held object's centre in the palm frame, used when ``held``)."""
+                 offset: np.ndarray, held: bool, t: float, p: np.ndarray, R: np.ndarray, accel: np.ndarray) -> float:
+    """The palm pose at time ``t`` of the path into ``p`` (3,) and ``R`` (3, 3), the commanded Cartesian
+    acceleration of the line into ``accel`` (3,) (m/s^2); returns the progress ``u = t / duration``
+    (module docstring; ``offset``: the held object's centre in the palm frame, used when ``held``)."""
     T_ = max(duration, MIN_JERK_EPS)
     u = t / T_
     s = min_jerk(u)
-    R = quat_to_matrix(slerp_quat(q0, q1, s))
+    R[:] = quat_to_matrix(slerp_quat(q0, q1, s))
     uc = min(max(u, 0.0), 1.0)
     sdd = (60 * uc - 180 * uc * uc + 120 * math.pow(uc, 3.0)) / (T_ * T_)   # s''(t) of the min-jerk profile
-    accel = sdd * (p1 - p0)
+    accel[:] = sdd * (p1 - p0)
     if not held:
-        return p0 + s * (p1 - p0), R, u, accel
+        p[:] = p0 + s * (p1 - p0)
+        return u
     c0 = p0 + quat_to_matrix(q0) @ offset
     c1 = p1 + quat_to_matrix(q1) @ offset
-    return c0 + s * (c1 - c0) - R @ offset, R, u, accel
+    p[:] = c0 + s * (c1 - c0) - R @ offset
+    return u
 
 
 @dataclass
@@ -59,6 +61,8 @@ class PalmPath:
         self._off = np.zeros(3) if self.offset is None else np.asarray(self.offset, dtype=float)
 
     def at(self, t: float) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
-        """``(p, R, u, accel)`` at ``t`` (`palm_path_at`)."""
-        return palm_path_at(self.p0, self.q0, self.p1, self.q1, float(self.duration), self._off,
-                            self.offset is not None, float(t))
+        """``(p, R, u, accel)`` at ``t`` (`palm_path_at`; new arrays)."""
+        p, R, accel = np.empty(3), np.empty((3, 3)), np.empty(3)
+        u = palm_path_at(self.p0, self.q0, self.p1, self.q1, float(self.duration), self._off, self.offset is not None,
+                         float(t), p, R, accel)
+        return p, R, u, accel
