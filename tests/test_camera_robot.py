@@ -165,3 +165,53 @@ def test_strided_rays_are_the_full_images_rays_and_the_corner_bounds_the_reach(s
         np.testing.assert_array_equal(c, cos[idx])
     corners = _ray_grid(intr, np.array([0, intr.height - 1]), np.array([0, intr.width - 1]))[2]
     assert corners.min() == cos.min()
+
+
+def _reference_depth_noise(dist, geomid, cos, dirs, normals, nz: DepthNoise, rng, H: int, W: int):
+    """`DepthNoise` applied to the rays' results in numpy's array form, step by step (the compiled
+    `ks_cli.sim.camera._depth_image` must give its bits), the draws in the camera's order."""
+    hit = (geomid >= 0) & (dist >= 0)
+    z = np.where(hit, dist * cos, 0.0)
+    gid = np.where(hit, geomid, -1).astype(np.int64)
+    valid = (z > 0) & (z >= nz.min_range) & (z <= nz.max_range)
+    if nz.max_incidence_deg < 90.0:
+        valid &= np.abs(np.einsum("ij,ij->i", normals, dirs)) >= np.cos(np.radians(nz.max_incidence_deg))
+    if nz.edge_dropout > 0 and nz.edge_jump < 1e8:
+        img = np.where(valid, z, 0.0).reshape(H, W)
+        jump = np.zeros((H, W), dtype=bool)
+        thr = nz.edge_jump * np.maximum(img, 1e-6)
+        ex = np.abs(np.diff(img, axis=1)) > np.minimum(thr[:, 1:], thr[:, :-1])
+        ey = np.abs(np.diff(img, axis=0)) > np.minimum(thr[1:, :], thr[:-1, :])
+        jump[:, 1:] |= ex
+        jump[:, :-1] |= ex
+        jump[1:, :] |= ey
+        jump[:-1, :] |= ey
+        valid &= ~(jump.ravel() & (rng.random(H * W) < nz.edge_dropout))
+    if nz.random_dropout > 0:
+        valid &= rng.random(H * W) >= nz.random_dropout
+    if nz.sigma0 > 0 or nz.sigma_z2 > 0:
+        z = z + (nz.sigma0 + nz.sigma_z2 * z ** 2) * rng.standard_normal(z.shape)
+    if nz.quantisation > 0:
+        z = np.round(z / nz.quantisation) * nz.quantisation
+    z = np.where(valid & (z > 0), z, 0.0)
+    return z, np.where(z > 0, gid, -1)
+
+
+@pytest.mark.parametrize("noise", [DepthNoise(), DepthNoise.none(), DepthNoise(max_incidence_deg=60.0, edge_jump=0.01,
+                                   edge_dropout=0.9, random_dropout=0.05, quantisation=0.004),
+                                   DepthNoise(sigma0=0.0, sigma_z2=0.0, edge_dropout=0.0, min_range=0.5)])
+@pytest.mark.parametrize("stride", [1, 3])
+def test_the_compiled_depth_noise_is_the_numpy_form(world, noise, stride):
+    """A render's depth and geom ids equal the numpy form of `DepthNoise` on the same rays' results
+    and the same draws, bit for bit, with and without each of its steps."""
+    model, data, H = world
+    pose = look_at((0.05, -0.02, 0.70), (0.0, 0.01, 0.0), up=(0, 1, 0))
+    cam = DepthCamera(model, Intrinsics().scaled(0.25), pose, noise, seed=9)
+    z, gid = cam.render(data, stride)
+    rs = cam._rays(stride)
+    dirs = (rs.grid.unit @ np.ascontiguousarray(pose[:3, :3].T))
+    want_z, want_gid = _reference_depth_noise(rs.dist, rs.geomid, rs.grid.cos, dirs, rs.normal.reshape(-1, 3), noise,
+                                              np.random.default_rng(9), rs.h, rs.w)
+    assert 0 < (want_z > 0).sum() < want_z.size or noise == DepthNoise.none()
+    np.testing.assert_array_equal(z.ravel(), want_z)
+    np.testing.assert_array_equal(gid.ravel(), want_gid)

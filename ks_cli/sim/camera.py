@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
+from numba import njit
 
 from ks_cli.world.camera import DepthNoise, Intrinsics, depth_to_points, look_at, pixel_rays  # noqa: F401  (re-exported)
 
@@ -82,6 +83,60 @@ class _RaySet:
     @property
     def w(self) -> int:
         return self.grid.w
+
+
+@njit(cache=True)
+def _depth_image(dist: np.ndarray, geomid: np.ndarray, cos: np.ndarray, cos_inc: np.ndarray, cos_inc_min: float,
+                 min_range: float, max_range: float, edge_jump: float, edge_u: np.ndarray, edge_dropout: float,
+                 drop_u: np.ndarray, random_dropout: float, sigma0: float, sigma_z2: float, normal: np.ndarray,
+                 quantisation: float, h: int, w: int, z_out: np.ndarray, gid_out: np.ndarray) -> None:
+    """The depth image (h x w pixels, row-major) of the rays' hits into ``z_out`` (m, 0: no return) and
+    ``gid_out`` (-1: none), `DepthNoise`'s steps in order: the depth along the optical axis
+    (``dist cos``) of the rays that hit; the working range; the incidence (``cos_inc`` >=
+    ``cos_inc_min``, when given); the edge pixels (a 4-neighbour depth jump above ``edge_jump z``)
+    dropped where ``edge_u < edge_dropout``; the random dropout (``drop_u < random_dropout``); the
+    depth noise ``(sigma0 + sigma_z2 z^2) normal``; the quantisation. An empty draw skips its step;
+    the draws are the generator's, in this order, one per pixel."""
+    n = h * w
+    z = np.empty(n)
+    valid = np.empty(n, dtype=np.bool_)
+    for i in range(n):
+        hit = geomid[i] >= 0 and dist[i] >= 0
+        z[i] = dist[i] * cos[i] if hit else 0.0
+        gid_out[i] = geomid[i] if hit else -1
+        valid[i] = z[i] > 0 and z[i] >= min_range and z[i] <= max_range
+        if cos_inc.shape[0]:
+            valid[i] = valid[i] and cos_inc[i] >= cos_inc_min
+    if edge_u.shape[0]:
+        img = np.empty(n)
+        thr = np.empty(n)
+        for i in range(n):
+            img[i] = z[i] if valid[i] else 0.0
+            thr[i] = edge_jump * max(img[i], 1e-6)
+        jump = np.zeros(n, dtype=np.bool_)
+        for r in range(h):
+            for c in range(w):
+                i = r * w + c
+                if c + 1 < w and abs(img[i + 1] - img[i]) > min(thr[i + 1], thr[i]):
+                    jump[i] = True
+                    jump[i + 1] = True
+                if r + 1 < h and abs(img[i + w] - img[i]) > min(thr[i + w], thr[i]):
+                    jump[i] = True
+                    jump[i + w] = True
+        for i in range(n):
+            if jump[i] and edge_u[i] < edge_dropout:
+                valid[i] = False
+    for i in range(n):
+        if drop_u.shape[0] and not drop_u[i] >= random_dropout:
+            valid[i] = False
+        zi = z[i]
+        if normal.shape[0]:
+            zi = zi + (sigma0 + sigma_z2 * (zi * zi)) * normal[i]
+        if quantisation > 0:
+            zi = np.rint(zi / quantisation) * quantisation
+        z_out[i] = zi if valid[i] and zi > 0 else 0.0
+        if not z_out[i] > 0:
+            gid_out[i] = -1
 
 
 class DepthCamera:
@@ -154,10 +209,7 @@ class DepthCamera:
         vec = np.ascontiguousarray((rs.grid.unit @ _rt(R)).ravel())
         cutoff = self.noise.max_range / self._cos_min
         self._cast(data, np.ascontiguousarray(t, dtype=float), vec, cutoff, rs)
-        hit = (rs.geomid >= 0) & (rs.dist >= 0)
-        z = np.where(hit, rs.dist * rs.grid.cos, 0.0)
-        gid = np.where(hit, rs.geomid, -1).astype(np.int64)
-        z, gid = self._corrupt(z, gid, vec.reshape(-1, 3), rs)
+        z, gid = self._corrupt(vec.reshape(-1, 3), rs)
         return z.reshape(rs.h, rs.w), gid.reshape(rs.h, rs.w)
 
     def _cast(self, data, origin: np.ndarray, vec: np.ndarray, cutoff: float, rs: _RaySet | None = None) -> None:
@@ -193,38 +245,25 @@ class DepthCamera:
             for f in futures:
                 f.result()
 
-    def _corrupt(self, z: np.ndarray, gid: np.ndarray, dirs: np.ndarray, rs: _RaySet) -> tuple[np.ndarray, np.ndarray]:
-        nz = self.noise
-        rng = self._rng
-        H, W = rs.h, rs.w
-        valid = (z > 0) & (z >= nz.min_range) & (z <= nz.max_range)
-        if nz.max_incidence_deg < 90.0:
-            normals = rs.normal.reshape(-1, 3)
-            cos_inc = np.abs(np.einsum("ij,ij->i", normals, dirs))
-            valid &= cos_inc >= np.cos(np.radians(nz.max_incidence_deg))
-        if nz.edge_dropout > 0 and nz.edge_jump < 1e8:
-            img = np.where(valid, z, 0.0).reshape(H, W)
-            jump = np.zeros((H, W), dtype=bool)
-            dx = np.abs(np.diff(img, axis=1))
-            dy = np.abs(np.diff(img, axis=0))
-            thr = nz.edge_jump * np.maximum(img, 1e-6)
-            ex = dx > np.minimum(thr[:, 1:], thr[:, :-1])
-            ey = dy > np.minimum(thr[1:, :], thr[:-1, :])
-            jump[:, 1:] |= ex
-            jump[:, :-1] |= ex
-            jump[1:, :] |= ey
-            jump[:-1, :] |= ey
-            drop = jump.ravel() & (rng.random(H * W) < nz.edge_dropout)
-            valid &= ~drop
-        if nz.random_dropout > 0:
-            valid &= rng.random(H * W) >= nz.random_dropout
-        sigma = nz.sigma0 + nz.sigma_z2 * z ** 2
-        if nz.sigma0 > 0 or nz.sigma_z2 > 0:
-            z = z + sigma * rng.standard_normal(z.shape)
-        if nz.quantisation > 0:
-            z = np.round(z / nz.quantisation) * nz.quantisation
-        z = np.where(valid & (z > 0), z, 0.0)
-        gid = np.where(z > 0, gid, -1)
+    def _corrupt(self, dirs: np.ndarray, rs: _RaySet) -> tuple[np.ndarray, np.ndarray]:
+        """The sensor's depth (n,) and geom ids (n,) of the cast rays' results in ``rs`` (`DepthNoise`;
+        ``dirs`` (n, 3) the rays' world directions): the generator's draws, then one compiled pass
+        (`_depth_image`)."""
+        nz, rng = self.noise, self._rng
+        n = rs.dist.size
+        none = np.zeros(0)
+        cos_inc = none
+        if nz.max_incidence_deg < 90.0:   # numpy's einsum: its SIMD loop rounds as a compiled dot does not
+            cos_inc = np.abs(np.einsum("ij,ij->i", rs.normal.reshape(-1, 3), dirs))
+        edges = nz.edge_dropout > 0 and nz.edge_jump < 1e8
+        edge_u = rng.random(n) if edges else none
+        drop_u = rng.random(n) if nz.random_dropout > 0 else none
+        normal = rng.standard_normal(n) if nz.sigma0 > 0 or nz.sigma_z2 > 0 else none
+        z, gid = np.empty(n), np.empty(n, dtype=np.int64)
+        _depth_image(rs.dist, rs.geomid, rs.grid.cos, cos_inc, float(np.cos(np.radians(nz.max_incidence_deg))),
+                     float(nz.min_range), float(nz.max_range), float(nz.edge_jump), edge_u, float(nz.edge_dropout),
+                     drop_u, float(nz.random_dropout), float(nz.sigma0), float(nz.sigma_z2), normal,
+                     float(nz.quantisation), rs.h, rs.w, z, gid)
         return z, gid
 
     def render_depth(self, data) -> np.ndarray:
