@@ -3,9 +3,10 @@ textbook form) compute: the KMP reference's interpolation against ``np.interp`` 
 contact frames, the sensed contact forces, the friction margins, the regulator's force target and
 step, the position loop's currents, the damped least-squares IK step and the rotation error, and
 the compiled finger chains against the chain-by-chain loop. The kernels sum in
-their own order, so they agree to round-off (1e-12 relative), not bit for bit. Three kernels that
+their own order, so they agree to round-off (1e-12 relative), not bit for bit. Four kernels that
 fuse others (the force loop's currents with the position loop, the squeezed posture, the palm's
-pose and Jacobian out of MuJoCo's kinematics) equal the calls they fuse exactly."""
+pose and Jacobian out of MuJoCo's kinematics, the planner's IK iteration) equal the calls they fuse
+exactly."""
 
 from __future__ import annotations
 
@@ -267,3 +268,24 @@ def test_palm_fk_is_mujocos_site_pose_and_jacobian():
         np.testing.assert_array_equal(R, d.site_xmat[h.palm_site].reshape(3, 3))
         np.testing.assert_array_equal(J, np.vstack([jp[:, h.arm_dof], jr[:, h.arm_dof]]))
     np.testing.assert_array_equal(env.data.qpos, qpos0)
+
+
+def test_an_ik_iteration_is_the_pose_error_its_norm_and_the_dls_step():
+    """`ik_iteration` (the planner's IK loop body in one compiled call) gives the bits of its three
+    numpy-level steps: `pose_error` with its caps, ``np.linalg.norm`` of it and `dls_step`."""
+    from scipy.spatial.transform import Rotation
+
+    from ks_cli.control.ik import ik_iteration, pose_error
+
+    rng = np.random.default_rng(14)
+    lower, upper = -2.5 * np.ones(7), 2.5 * np.ones(7)
+    for _ in range(300):
+        J = np.ascontiguousarray(rng.normal(size=(6, 7)))
+        p, pt = rng.normal(scale=0.3, size=3), rng.normal(scale=0.3, size=3)
+        R, Rt = (Rotation.from_rotvec(rng.normal(scale=1.0, size=3)).as_matrix() for _ in range(2))
+        q, rest = rng.uniform(-2.0, 2.0, size=7), rng.uniform(-1.0, 1.0, size=7)
+        err = pose_error(p, R, pt, Rt, max_pos=0.05, max_rot=0.2)
+        want = dls_step(J, err, q, lower, upper, damping=0.05, q_rest=rest, null_gain=0.05, max_step=0.1)
+        got, norm = ik_iteration(p, R, J, pt, Rt, q, lower, upper, rest, 0.05, 0.2, 0.05, 0.05, 0.1)
+        np.testing.assert_array_equal(got, want)
+        assert norm == np.linalg.norm(err)

@@ -243,6 +243,28 @@ def tracking_step(p: np.ndarray, R: np.ndarray, J: np.ndarray, p_target: np.ndar
 
 
 @njit(cache=True)
+def ik_iteration(p: np.ndarray, R: np.ndarray, J: np.ndarray, p_target: np.ndarray, R_target: np.ndarray,
+                 q: np.ndarray, lower: np.ndarray, upper: np.ndarray, q_rest: np.ndarray, max_pos: float,
+                 max_rot: float, damping: float, null_gain: float, max_step: float) -> tuple[np.ndarray, float]:
+    """One iteration of an IK to a fixed pose: the error ``pose_error(p, R, p_target, R_target,
+    max_pos=max_pos, max_rot=max_rot)`` (6,) and the `dls_step` it asks for from ``q``. Returns
+    ``(q_new, |error|)`` (the norm as numpy's ``np.linalg.norm``: the square root of BLAS's ddot)."""
+    ep = p_target - p
+    nrm = vec_norm(ep)
+    if nrm > max_pos:
+        ep = ep * (max_pos / nrm)
+    er = rotation_error(R, R_target)
+    nrm = vec_norm(er)
+    if nrm > max_rot:
+        er = er * (max_rot / nrm)
+    err = np.empty(6)
+    for i in range(3):
+        err[i] = ep[i]
+        err[3 + i] = er[i]
+    return _dls_step(J, err, q, lower, upper, damping, q_rest, null_gain, max_step), math.sqrt(np.dot(err, err))
+
+
+@njit(cache=True)
 def same_pose(p0: np.ndarray, R0: np.ndarray, p1: np.ndarray, R1: np.ndarray) -> bool:
     """Whether two poses (p (3,), R (3, 3)) are exactly equal (``np.array_equal`` of both parts)."""
     for i in range(3):

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from ks_cli.config import HandConfig
-from ks_cli.control.ik import dls_step, pose_error
+from ks_cli.control.ik import ik_iteration, pose_error
 from ks_cli.control.mapping import FINGER_ORDER, GraspMapping, map_grasp, posture
 from ks_cli.control.synergy import SynergyPlan, SynergyReference, min_jerk
 from ks_cli.sim.env import EpisodeFailure
@@ -170,13 +170,15 @@ def ik_to(palm_fk: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarr
           q0: np.ndarray, lower: np.ndarray, upper: np.ndarray, q_rest: np.ndarray, iters: int = 300) -> np.ndarray:
     """Arm posture (7,) that puts the palm at ``(p, R)``, by damped least squares from ``q0``;
     `EpisodeFailure` ``unreachable`` when it stays more than 1 cm / 0.05 rad away."""
-    q = q0.copy()
+    q = np.array(q0, dtype=float)
+    p_t, R_t = np.asarray(p, dtype=float), np.asarray(R, dtype=float)
+    lo, hi, rest = (np.asarray(a, dtype=float) for a in (lower, upper, q_rest))
     for _ in range(iters):
         pc, Rc, J = palm_fk(q)
-        err = pose_error(pc, Rc, p, R, max_pos=0.05, max_rot=0.2)
-        if np.linalg.norm(err) < 1e-5:
+        q_next, err = ik_iteration(pc, Rc, J, p_t, R_t, q, lo, hi, rest, 0.05, 0.2, 0.05, 0.05, 0.1)
+        if err < 1e-5:
             break
-        q = dls_step(J, err, q, lower, upper, damping=0.05, q_rest=q_rest, null_gain=0.05, max_step=0.1)
+        q = q_next
     pc, Rc, _ = palm_fk(q)
     e = pose_error(pc, Rc, p, R)
     if np.linalg.norm(e[:3]) > 0.01 or np.linalg.norm(e[3:]) > 0.05:
