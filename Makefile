@@ -85,7 +85,7 @@ BENCH_QUICK := \
 	"bench_parallel.py --trials 4" \
 	"bench_perception.py --quick" \
 	"bench_robots.py --quick" \
-	"bench_task.py --repeats 1"
+	"bench_task.py --repeats 5"
 bench: $(STAMP)
 	@for b in $(BENCH_QUICK); do echo "== benchmarks/$$b"; $(BIN)/python benchmarks/$$b || exit 1; done
 
