@@ -20,7 +20,8 @@ from ks_cli.control.grasp import GripRegulator, RegulatorConfig, friction_margin
 from ks_cli.control.hand_geometry import hand_geometry
 from ks_cli.control.ik import dls_step, rotation_error, tracking_step
 from ks_cli.control.kinematics import fingertip_frames_jacobian, hand_link_frames
-from ks_cli.control.synergy import interp_rows, sensed_contact_forces
+from ks_cli.control.sensed_contact import sensed_contact_forces
+from ks_cli.control.synergy import interp_rows
 
 TOL = dict(rtol=1e-12, atol=1e-12)
 

@@ -11,12 +11,12 @@ import pytest
 
 from ks_cli.control.grasp import RegulatorConfig
 from ks_cli.control.mapping import GraspMapping
+from ks_cli.control.sensed_contact import wrench_need
 from ks_cli.control.synergy import (
     ObjectPrior,
     SynergyController,
     SynergyPlan,
     SynergyReference,
-    wrench_need,
 )
 from ks_cli.errors import KsError
 

@@ -148,7 +148,8 @@ def test_wrench_need_is_the_numpy_composition() -> None:
     centre and ``max(|F_t| / (mu (1 - m*)) - F_n)`` at least 0, for 1-5 contacts, coincident ones
     (a rank-deficient G) and no acceleration."""
     from ks_cli.control.grasp import object_wrench, required_normal_force, to_contact_frames
-    from ks_cli.control.synergy import ObjectPrior, wrench_need
+    from ks_cli.control.sensed_contact import wrench_need
+    from ks_cli.control.synergy import ObjectPrior
 
     rng = np.random.default_rng(8)
     for k in range(400):

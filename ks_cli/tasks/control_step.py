@@ -26,14 +26,8 @@ from ks_cli.config import HandConfig
 from ks_cli.control.grasp import friction_margin, grip_weights
 from ks_cli.control.ik import largest_change, same_pose, tracking_step
 from ks_cli.control.mapping import FINGER_ORDER
-from ks_cli.control.synergy import (
-    ObjectPrior,
-    SynergyController,
-    SynergyReference,
-    sensed_contact_forces,
-    sensed_load,
-    wrench_need,
-)
+from ks_cli.control.sensed_contact import sensed_contact_forces, sensed_load, wrench_need
+from ks_cli.control.synergy import ObjectPrior, SynergyController, SynergyReference
 from ks_cli.sim.env import Command, EpisodeFailure, Observation
 from ks_cli.tasks.plan import PHASES
 from ks_cli.tasks.task_config import TaskConfig
