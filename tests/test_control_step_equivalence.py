@@ -33,7 +33,9 @@ def test_interp_rows_is_np_interp_per_column():
     xs = np.concatenate([rng.uniform(-0.1, 1.1, 3000), xp, [0.0, 1.0, np.nextafter(1.0, 0.0), 0.2501, 0.2499]])
     for x in xs.tolist():
         want = np.array([np.interp(x, xp, fp[:, j]) for j in range(3)])
-        np.testing.assert_allclose(interp_rows(x, xp, fp), want, rtol=1e-12, atol=1e-12 * np.abs(fp).max())
+        got = np.empty(3)
+        interp_rows(x, xp, fp, got)
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12 * np.abs(fp).max())
 
 
 def _reference_chain_frames(geom, theta):
@@ -96,7 +98,9 @@ def test_contact_frames_and_sensed_forces_equal_the_numpy_forms():
         idx = np.sort(rng.choice(5, size=int(rng.integers(1, 6)), replace=False))
         fw = np.einsum("pij,pj->pi", rot[idx], tac[idx][:, [1, 2, 0]])   # R [t1, t2, normal]
         want = _reference_contact_frames(fw, centre[None, :] - pos[idx])
-        np.testing.assert_allclose(sensed_contact_forces(tac, rot, pos, idx, centre), want, **TOL)
+        got = np.empty((idx.size, 3))
+        sensed_contact_forces(tac, rot, pos, idx, centre, got)
+        np.testing.assert_allclose(got, want, **TOL)
 
 
 def test_friction_margin_and_regulator_equal_the_numpy_forms():
@@ -190,7 +194,8 @@ def test_dls_step_and_rotation_error_equal_the_numpy_forms():
         np.testing.assert_allclose(rotation_error(Rc, Rt), _reference_rotation_error(Rc, Rt), atol=1e-9)
         # the tracking step: the pose error capped at 2 cm / 0.1 rad, then the same step
         p, pt = rng.normal(size=3) * 0.01, rng.normal(size=3) * 0.01
-        q_new, ep_n, er_n = tracking_step(p, Rc, J, pt, Rt, q, lower, upper, rest, 0.02, 0.1, 0.02, 0.05, 0.004)
+        q_new = np.empty(7)
+        ep_n, er_n = tracking_step(p, Rc, J, pt, Rt, q, lower, upper, rest, 0.02, 0.1, 0.02, 0.05, 0.004, q_new)
         e = np.concatenate([pt - p, rotation_error(Rc, Rt)])
         e[:3] *= min(1.0, 0.02 / np.linalg.norm(e[:3]))
         e[3:] *= min(1.0, 0.1 / np.linalg.norm(e[3:]))

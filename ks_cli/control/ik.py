@@ -225,11 +225,11 @@ def dls_step(J: np.ndarray, error: np.ndarray, q: np.ndarray, lower: np.ndarray,
 @njit(cache=True)
 def tracking_step(p: np.ndarray, R: np.ndarray, J: np.ndarray, p_target: np.ndarray, R_target: np.ndarray,
                   q: np.ndarray, lower: np.ndarray, upper: np.ndarray, q_rest: np.ndarray, max_pos: float,
-                  max_rot: float, damping: float, max_step: float, null_gain: float
-                  ) -> tuple[np.ndarray, float, float]:
+                  max_rot: float, damping: float, max_step: float, null_gain: float, q_new: np.ndarray
+                  ) -> tuple[float, float]:
     """One control step of the arm towards a moving target: the pose error ``[p* - p; rot(R* R^T)]``
-    with its parts capped at ``max_pos`` (m) and ``max_rot`` (rad), one `dls_step`. Returns
-    ``(q_new, |e_p|, |e_o|)`` with the uncapped errors (the caller's tracking check)."""
+    with its parts capped at ``max_pos`` (m) and ``max_rot`` (rad), one `dls_step` into ``q_new`` (n,).
+    Returns ``(|e_p|, |e_o|)``, the uncapped errors (the caller's tracking check)."""
     er = rotation_error(R, R_target)
     ep_n = math.sqrt((p_target[0] - p[0]) ** 2 + (p_target[1] - p[1]) ** 2 + (p_target[2] - p[2]) ** 2)
     er_n = math.sqrt(er[0] * er[0] + er[1] * er[1] + er[2] * er[2])
@@ -239,7 +239,8 @@ def tracking_step(p: np.ndarray, R: np.ndarray, J: np.ndarray, p_target: np.ndar
     for i in range(3):
         err[i] = (p_target[i] - p[i]) * sp
         err[3 + i] = er[i] * so
-    return _dls_step(J, err, q, lower, upper, damping, q_rest, null_gain, max_step), ep_n, er_n
+    q_new[:] = _dls_step(J, err, q, lower, upper, damping, q_rest, null_gain, max_step)
+    return ep_n, er_n
 
 
 @njit(cache=True)

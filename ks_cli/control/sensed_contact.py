@@ -34,10 +34,10 @@ def contact_frame_forces(readings_world: np.ndarray, pad_pos: np.ndarray, centre
 
 @njit(cache=True)
 def sensed_contact_forces(tactile: np.ndarray, pad_rot: np.ndarray, pad_pos: np.ndarray, idx: np.ndarray,
-                          centre_est: np.ndarray) -> np.ndarray:
+                          centre_est: np.ndarray, out: np.ndarray) -> None:
     """`contact_frame_forces` of the pads ``idx`` (n,) from their readings ``[normal, t1, t2]`` (P, 3),
-    rotations (P, 3, 3) and positions (P, 3): each reading turned to the world (``R [t1, t2, normal]``)
-    and expressed in the frame towards ``centre_est`` (the control step's path)."""
+    rotations (P, 3, 3) and positions (P, 3), into ``out`` (n, 3): each reading turned to the world
+    (``R [t1, t2, normal]``) and expressed in the frame towards ``centre_est`` (the control step's path)."""
     n = idx.shape[0]
     fw = np.empty((n, 3))
     nrm = np.empty((n, 3))
@@ -47,7 +47,7 @@ def sensed_contact_forces(tactile: np.ndarray, pad_rot: np.ndarray, pad_pos: np.
         for r in range(3):
             fw[k, r] = pad_rot[p, r, 0] * t1 + pad_rot[p, r, 1] * t2 + pad_rot[p, r, 2] * fn
             nrm[k, r] = centre_est[r] - pad_pos[p, r]
-    return to_contact_frames(fw, nrm)
+    out[:] = to_contact_frames(fw, nrm)
 
 
 @njit(cache=True)

@@ -152,24 +152,33 @@ class SynergyPlan:
         self._std = np.sqrt(np.maximum(np.einsum("nii->ni", cov), 0.0))
 
     def mean(self, tau: float) -> np.ndarray:
-        return interp_rows(min(max(tau, 0.0), 1.0), self.grid, self._mean)
+        """The reference e(tau) (k,) (a new array)."""
+        out = np.empty(self._mean.shape[1])
+        interp_rows(min(max(tau, 0.0), 1.0), self.grid, self._mean, out)
+        return out
 
     def std(self, tau: float) -> np.ndarray:
-        return interp_rows(min(max(tau, 0.0), 1.0), self.grid, self._std)
+        """The reference's standard deviation at tau (k,) (a new array)."""
+        out = np.empty(self._std.shape[1])
+        interp_rows(min(max(tau, 0.0), 1.0), self.grid, self._std, out)
+        return out
 
 
 @njit(cache=True)
-def interp_rows(x: float, xp: np.ndarray, fp: np.ndarray) -> np.ndarray:
-    """``np.interp(x, xp, fp[:, j])`` for every column j at once, shape (k,): ``xp`` (N,) increasing,
-    ``fp`` (N, k); the end rows outside ``[xp[0], xp[-1]]``."""
+def interp_rows(x: float, xp: np.ndarray, fp: np.ndarray, out: np.ndarray) -> None:
+    """``np.interp(x, xp, fp[:, j])`` for every column j at once, into ``out`` (k,): ``xp`` (N,)
+    increasing, ``fp`` (N, k); the end rows outside ``[xp[0], xp[-1]]``."""
     n = xp.shape[0]
     if x <= xp[0]:
-        return fp[0].copy()
+        out[:] = fp[0]
+        return
     if x >= xp[n - 1]:
-        return fp[n - 1].copy()
+        out[:] = fp[n - 1]
+        return
     j = np.searchsorted(xp, x, side="right") - 1
     u = (x - xp[j]) / (xp[j + 1] - xp[j])
-    return fp[j] + u * (fp[j + 1] - fp[j])
+    for i in range(fp.shape[1]):
+        out[i] = fp[j, i] + u * (fp[j + 1, i] - fp[j, i])
 
 
 @njit(cache=True)

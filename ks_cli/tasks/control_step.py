@@ -132,7 +132,9 @@ class ControlStep:
         """The grasping pads' readings in estimated contact frames ``[F_n, |F_t|, 0]`` (n, 3)
         (``centre``: `object_centre` of ``obs`` when the caller has it)."""
         c = self.object_centre(obs) if centre is None else centre
-        return sensed_contact_forces(obs.tactile, obs.pad_rot, obs.pad_pos, self.grasp_idx, c)
+        out = np.empty((self.grasp_idx.shape[0], 3))
+        sensed_contact_forces(obs.tactile, obs.pad_rot, obs.pad_pos, self.grasp_idx, c, out)
+        return out
 
     # ------------------------------------------------------------------ one step
     def command(self, tg: Any, obs: Observation) -> Command:
@@ -146,8 +148,9 @@ class ControlStep:
         # the null space; any new target pose runs the step again
         if not (last is not None and last[2] and same_pose(last[0], last[1], p_t, R_t)):
             pc, Rc, J = self.palm_fk(self.q_cmd)
-            q_new, ep_n, er_n = tracking_step(pc, Rc, J, p_t, R_t, self.q_cmd, self.q_lower, self.q_upper, self.q_home,
-                                              0.02, 0.1, 0.02, 0.05, 0.004)
+            q_new = np.empty(self.q_cmd.shape[0])
+            ep_n, er_n = tracking_step(pc, Rc, J, p_t, R_t, self.q_cmd, self.q_lower, self.q_upper, self.q_home,
+                                       0.02, 0.1, 0.02, 0.05, 0.004, q_new)
             if ep_n > 0.03 or er_n > 0.3:
                 raise EpisodeFailure("unreachable", f"arm cannot follow the '{tg.phase}' motion (tracking error "
                                      f"{ep_n * 1000:.0f} mm, {np.degrees(er_n):.0f} deg)")
