@@ -59,13 +59,19 @@ def test_grasp_matrix_equals_its_block_definition() -> None:
 
 
 def test_current_clip_refuses_non_finite_and_equals_numpy() -> None:
+    """The clipped currents go to the actuators' controls; a non-finite current writes no control."""
     limit = np.array([0.5, 1.0, 2.0])
     cur = np.array([-3.0, 0.25, 7.0])
     out = np.full(3, np.nan)
-    assert _clip_currents(cur, limit, out)
-    np.testing.assert_array_equal(out, np.minimum(np.maximum(cur, -limit), limit))
+    ctrl, acts = np.full(6, -9.0), np.array([4, 1, 2])
+    assert _clip_currents(cur, limit, out, ctrl, acts)
+    want = np.minimum(np.maximum(cur, -limit), limit)
+    np.testing.assert_array_equal(out, want)
+    np.testing.assert_array_equal(ctrl, [-9.0, want[1], want[2], -9.0, want[0], -9.0])
     for bad in (np.nan, np.inf, -np.inf):
-        assert not _clip_currents(np.array([0.0, bad, 0.0]), limit, np.empty(3))
+        before = ctrl.copy()
+        assert not _clip_currents(np.array([0.0, 0.1, bad]), limit, np.empty(3), ctrl, acts)
+        np.testing.assert_array_equal(ctrl, before)
 
 
 @pytest.mark.parametrize("case, ok", [((np.zeros(4), np.zeros(3)), True), ((np.zeros(4), np.array([0.0, 1e4, -1e4])), True),

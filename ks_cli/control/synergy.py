@@ -238,6 +238,9 @@ class SynergyController:
         # touch: the slip-aware regulator (`ks_cli.control.slip`) or the paper's force band (`GripRegulator`)
         self.regulator: Any = (SlipRegulator(regulator, mu=prior.friction) if isinstance(regulator, SlipConfig)
                                else GripRegulator(regulator, mu=prior.friction))
+        # whether the grip phase already holds the object's predicted weight (the slip-aware regulator
+        # does; the paper's band starts at its floor)
+        self.loads_at_grip = isinstance(self.regulator, SlipRegulator)
         self.s_max = float(s_max)
         self.grip_w = np.asarray(grip_weights, dtype=float)
         self.e_open = np.asarray(e_open, dtype=float)
@@ -299,12 +302,6 @@ class SynergyController:
         self.release_u = float(u)
         self.s = s0 * (1 - u)
         self.release_e = e_hold + u * (self.e_open - e_hold)
-
-    @property
-    def loads_at_grip(self) -> bool:
-        """Whether the grip phase already holds the object's predicted weight (the slip-aware
-        regulator does; the paper's band starts at its floor)."""
-        return isinstance(self.regulator, SlipRegulator)
 
     def settled_grip(self) -> float:
         """The grip force (N) above which the closing grasp counts as settled: the band's floor, or

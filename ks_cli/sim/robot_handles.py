@@ -201,9 +201,9 @@ class RobotHandles:
             raise KsError("the hand has position servos: build it with hand_actuation='current' to drive currents")
         cur = np.asarray(current, dtype=float)
         applied = np.empty(self.hand_act.size)
-        if cur.shape != self.hand_act.shape or not _clip_currents(cur, self.hand_current_max, applied):
+        if cur.shape != self.hand_act.shape or not _clip_currents(cur, self.hand_current_max, applied,
+                                                                   data.ctrl, self.hand_act):
             raise ValueError(f"expected {self.hand_act.size} finite currents, got {cur.shape}")
-        data.ctrl[self.rows.hand_act] = applied
         return applied
 
     def hand_currents(self, data: Any) -> np.ndarray:
@@ -242,13 +242,17 @@ class RobotHandles:
 
 
 @njit(cache=True)
-def _clip_currents(current: np.ndarray, limit: np.ndarray, out: np.ndarray) -> bool:
-    """``out = clip(current, -limit, limit)`` (J,); False (``out`` undefined) when a current is not finite."""
+def _clip_currents(current: np.ndarray, limit: np.ndarray, out: np.ndarray, ctrl: np.ndarray,
+                   actuators: np.ndarray) -> bool:
+    """``out = clip(current, -limit, limit)`` (J,), also written to ``ctrl[actuators]`` (the data's
+    controls); False, with nothing written to ``ctrl``, when a current is not finite."""
     for j in range(current.shape[0]):
         c = current[j]
         if not math.isfinite(c):
             return False
         out[j] = min(max(c, -limit[j]), limit[j])
+    for j in range(current.shape[0]):
+        ctrl[actuators[j]] = out[j]
     return True
 
 
