@@ -274,7 +274,8 @@ class SimEnv:
             self.h.set_hand_currents(d, cmd.hand_current)
         else:
             self.h.set_hand_ctrl(d, cmd.hand_theta)
-        self._disturb()
+        if self.scene.disturbance is not None:
+            self._disturb()
         t0 = time.perf_counter()
         self._mj_step(m, d, self.n_sub)   # the command is held over the control period
         self.physics_time += time.perf_counter() - t0
@@ -368,7 +369,7 @@ class SimEnv:
 
     def _disturb(self) -> None:
         sc, mon = self.scene, self.monitors
-        if sc.disturbance is None or not mon.holding or mon.hold_started is None:
+        if not mon.holding or mon.hold_started is None:
             return
         t0 = mon.hold_started + sc.disturbance_delay
         on = t0 <= self.data.time < t0 + sc.disturbance_duration

@@ -64,7 +64,7 @@ class Monitors:
     def expect_held(self, held: bool, grasp_pads: np.ndarray | None = None) -> None:
         """The task declares from when to when the object must stay in the hand."""
         env = self.env
-        if grasp_pads is not None:
+        if grasp_pads is not None and grasp_pads is not self.grasp_pads:
             self.grasp_pads = np.asarray(grasp_pads, dtype=int)
         if held and not self.holding:
             d = env.data

@@ -144,13 +144,13 @@ class TactileArray:
         self.reading = np.zeros((P, 3))
         self.sample_time = -np.inf
 
-    def _noise(self, shape: tuple[int, ...]) -> np.ndarray:
-        """The next sample's noise (``shape``): ``rng.normal(0, noise_std_n, shape)``, drawn 256
-        samples at a time (the generator fills an array element by element, so a block holds the
-        same numbers as the separate draws, in the same order; the generator serves nothing else)."""
+    def _noise(self) -> np.ndarray:
+        """The next sample's noise (P, 3): ``rng.normal(0, noise_std_n, (P, 3))``, drawn 256 samples
+        at a time (the generator fills an array element by element, so a block holds the same
+        numbers as the separate draws, in the same order; the generator serves nothing else)."""
         blk = self._noise_block
-        if blk is None or self._noise_k >= len(blk) or blk.shape[1:] != tuple(shape):
-            blk = self._noise_block = self._rng.normal(0.0, self.noise_std_n, (256, *shape))
+        if blk is None or self._noise_k >= blk.shape[0]:
+            blk = self._noise_block = self._rng.normal(0.0, self.noise_std_n, (256, *self.reading.shape))
             self._noise_k = 0
         out = blk[self._noise_k]
         self._noise_k += 1
@@ -167,7 +167,7 @@ class TactileArray:
         """
         due = t + 1e-12 >= self._next
         noisy = self.noise_std_n > 0
-        noise = self._noise(self.reading.shape) if due and noisy else self.reading   # (unread without noise)
+        noise = self._noise() if due and noisy else self.reading   # (unread without noise)
         out = np.empty_like(self.reading) if due else self.reading
         # the newest buffered reading at least latency_s old (else the oldest)
         self._head, self._count = _tick(self._tbuf, self._vbuf, self._head, self._count, t, forces_world, pad_rot,
