@@ -223,22 +223,32 @@ def dls_step(J: np.ndarray, error: np.ndarray, q: np.ndarray, lower: np.ndarray,
 
 
 @njit(cache=True)
+def capped_pose_error(p: np.ndarray, R: np.ndarray, p_target: np.ndarray, R_target: np.ndarray, max_pos: float,
+                      max_rot: float, err: np.ndarray) -> tuple[float, float]:
+    """The pose error ``[p* - p; rot(R* R^T)]`` into ``err`` (6,), each part scaled down to the norm
+    ``max_pos`` (m) / ``max_rot`` (rad) when longer (``inf``: no cap). Returns the uncapped norms
+    ``(|e_p|, |e_o|)``. The one form of `pose_error`, `tracking_step` and `ik_iteration`."""
+    er = rotation_error(R, R_target)
+    d0, d1, d2 = p_target[0] - p[0], p_target[1] - p[1], p_target[2] - p[2]
+    ep_n = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    er_n = math.sqrt(er[0] * er[0] + er[1] * er[1] + er[2] * er[2])
+    sp = max_pos / ep_n if ep_n > max_pos else 1.0
+    so = max_rot / er_n if er_n > max_rot else 1.0
+    err[0], err[1], err[2] = d0 * sp, d1 * sp, d2 * sp
+    for i in range(3):
+        err[3 + i] = er[i] * so
+    return ep_n, er_n
+
+
+@njit(cache=True)
 def tracking_step(p: np.ndarray, R: np.ndarray, J: np.ndarray, p_target: np.ndarray, R_target: np.ndarray,
                   q: np.ndarray, lower: np.ndarray, upper: np.ndarray, q_rest: np.ndarray, max_pos: float,
                   max_rot: float, damping: float, max_step: float, null_gain: float, q_new: np.ndarray
                   ) -> tuple[float, float]:
-    """One control step of the arm towards a moving target: the pose error ``[p* - p; rot(R* R^T)]``
-    with its parts capped at ``max_pos`` (m) and ``max_rot`` (rad), one `dls_step` into ``q_new`` (n,).
-    Returns ``(|e_p|, |e_o|)``, the uncapped errors (the caller's tracking check)."""
-    er = rotation_error(R, R_target)
-    ep_n = math.sqrt((p_target[0] - p[0]) ** 2 + (p_target[1] - p[1]) ** 2 + (p_target[2] - p[2]) ** 2)
-    er_n = math.sqrt(er[0] * er[0] + er[1] * er[1] + er[2] * er[2])
+    """One control step of the arm towards a moving target: the `capped_pose_error` and one `dls_step`
+    into ``q_new`` (n,). Returns ``(|e_p|, |e_o|)``, the uncapped errors (the caller's tracking check)."""
     err = np.empty(6)
-    sp = max_pos / ep_n if ep_n > max_pos else 1.0
-    so = max_rot / er_n if er_n > max_rot else 1.0
-    for i in range(3):
-        err[i] = (p_target[i] - p[i]) * sp
-        err[3 + i] = er[i] * so
+    ep_n, er_n = capped_pose_error(p, R, p_target, R_target, max_pos, max_rot, err)
     q_new[:] = _dls_step(J, err, q, lower, upper, damping, q_rest, null_gain, max_step)
     return ep_n, er_n
 
@@ -247,21 +257,11 @@ def tracking_step(p: np.ndarray, R: np.ndarray, J: np.ndarray, p_target: np.ndar
 def ik_iteration(p: np.ndarray, R: np.ndarray, J: np.ndarray, p_target: np.ndarray, R_target: np.ndarray,
                  q: np.ndarray, lower: np.ndarray, upper: np.ndarray, q_rest: np.ndarray, max_pos: float,
                  max_rot: float, damping: float, null_gain: float, max_step: float) -> tuple[np.ndarray, float]:
-    """One iteration of an IK to a fixed pose: the error ``pose_error(p, R, p_target, R_target,
-    max_pos=max_pos, max_rot=max_rot)`` (6,) and the `dls_step` it asks for from ``q``. Returns
-    ``(q_new, |error|)`` (the norm as numpy's ``np.linalg.norm``: the square root of BLAS's ddot)."""
-    ep = p_target - p
-    nrm = vec_norm(ep)
-    if nrm > max_pos:
-        ep = ep * (max_pos / nrm)
-    er = rotation_error(R, R_target)
-    nrm = vec_norm(er)
-    if nrm > max_rot:
-        er = er * (max_rot / nrm)
+    """One iteration of an IK to a fixed pose: the `capped_pose_error` and the `dls_step` it asks for
+    from ``q``. Returns ``(q_new, |error|)`` (the norm as numpy's ``np.linalg.norm``: the square root
+    of BLAS's ddot)."""
     err = np.empty(6)
-    for i in range(3):
-        err[i] = ep[i]
-        err[3 + i] = er[i]
+    capped_pose_error(p, R, p_target, R_target, max_pos, max_rot, err)
     return _dls_step(J, err, q, lower, upper, damping, q_rest, null_gain, max_step), math.sqrt(np.dot(err, err))
 
 
@@ -297,19 +297,19 @@ def pose_error(p: np.ndarray, R: np.ndarray, p_target: np.ndarray, R_target: np.
     ``max_pos`` (m) and ``max_rot`` (rad) cap the norm of each part before the gain (a
     Cartesian speed limit that keeps DLS steps small).
     """
-    ep = np.asarray(p_target, dtype=float) - np.asarray(p, dtype=float)
-    if max_pos is not None:
-        nrm = vec_norm(ep)
-        if nrm > max_pos:
-            ep = ep * (max_pos / nrm)
     if R_target is None:
+        ep = np.asarray(p_target, dtype=float) - np.asarray(p, dtype=float)
+        if max_pos is not None:
+            nrm = vec_norm(ep)
+            if nrm > max_pos:
+                ep = ep * (max_pos / nrm)
         return k_pos * ep
-    er = rotation_error(np.ascontiguousarray(R, dtype=float), np.ascontiguousarray(R_target, dtype=float))
-    if max_rot is not None:
-        nrm = vec_norm(er)
-        if nrm > max_rot:
-            er = er * (max_rot / nrm)
-    return np.concatenate([k_pos * ep, k_rot * er])
+    err = np.empty(6)
+    capped_pose_error(np.asarray(p, dtype=float), np.ascontiguousarray(R, dtype=float),
+                      np.asarray(p_target, dtype=float), np.ascontiguousarray(R_target, dtype=float),
+                      math.inf if max_pos is None else float(max_pos), math.inf if max_rot is None else float(max_rot),
+                      err)
+    return np.concatenate([k_pos * err[:3], k_rot * err[3:]])
 
 
 def solve_ik(

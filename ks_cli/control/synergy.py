@@ -153,14 +153,15 @@ class SynergyPlan:
 
     def mean(self, tau: float) -> np.ndarray:
         """The reference e(tau) (k,) (a new array)."""
-        out = np.empty(self._mean.shape[1])
-        interp_rows(min(max(tau, 0.0), 1.0), self.grid, self._mean, out)
-        return out
+        return self._at(self._mean, tau)
 
     def std(self, tau: float) -> np.ndarray:
         """The reference's standard deviation at tau (k,) (a new array)."""
-        out = np.empty(self._std.shape[1])
-        interp_rows(min(max(tau, 0.0), 1.0), self.grid, self._std, out)
+        return self._at(self._std, tau)
+
+    def _at(self, table: np.ndarray, tau: float) -> np.ndarray:
+        out = np.empty(table.shape[1])
+        interp_rows(min(max(tau, 0.0), 1.0), self.grid, table, out)
         return out
 
 
