@@ -291,6 +291,10 @@ def test_an_ik_iteration_is_the_pose_error_its_norm_and_the_dls_step():
         R, Rt = (Rotation.from_rotvec(rng.normal(scale=1.0, size=3)).as_matrix() for _ in range(2))
         q, rest = rng.uniform(-2.0, 2.0, size=7), rng.uniform(-1.0, 1.0, size=7)
         err = pose_error(p, R, pt, Rt, max_pos=0.05, max_rot=0.2)
+        # the shared kernel (`capped_pose_error`) against the textbook form: each part scaled to its cap
+        ep, er = pt - p, _reference_rotation_error(R, Rt)
+        want_err = np.concatenate([ep * min(1.0, 0.05 / np.linalg.norm(ep)), er * min(1.0, 0.2 / np.linalg.norm(er))])
+        np.testing.assert_allclose(err, want_err, rtol=1e-9, atol=1e-9)
         want = dls_step(J, err, q, lower, upper, damping=0.05, q_rest=rest, null_gain=0.05, max_step=0.1)
         got, norm = ik_iteration(p, R, J, pt, Rt, q, lower, upper, rest, 0.05, 0.2, 0.05, 0.05, 0.1)
         np.testing.assert_array_equal(got, want)
